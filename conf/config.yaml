@@ -12,9 +12,9 @@ integrator:            # harness integrator for field-based methods (scipy solve
   rtol: 1.0e-6
   atol: 1.0e-6
   windows: 30          # finished starts leave the batch after each of these windows
-  max_evals: 10000     # field evaluations per window before the solver counts as stalled
-  fallback: none       # stalled window: none (stop as solver_failed) or rk4 (fixed-step, recorded; slow)
-  fallback_substeps: 4
+  max_evals: 2000      # field evaluations per window before the explicit solver counts as stalled
+  fallback: bdf        # a start that stalls it: bdf (implicit BDF from there on, recorded) or none (solver_failed)
+  fallback_max_evals: 10000  # the same limit for the BDF fallback
 
 # Execution only (do not change results):
 name: default          # outputs go to ${output_root}/${name}/<job id>

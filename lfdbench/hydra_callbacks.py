@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
 import sys
+import time
 from pathlib import Path
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -12,15 +14,19 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from .errors import OutputError
-from .records import now_iso, atomic_write_json
+from .records import atomic_write_json, machine_summary, now_iso
+
+#: the sweep's manifest in its folder: command, job count, start, and at the end its wall time
+MANIFEST = ".lfdbench_sweep.json"
 
 
 def count_sweep_jobs(config: DictConfig) -> int | None:
     """Number of jobs the basic sweeper will launch (cartesian product of the sweeps)."""
     try:
-        overrides = list(config.hydra.overrides.task)
+        # the experiment's sweeper params first: a command-line override of the same key wins
         params = config.hydra.sweeper.get("params") or {}
-        overrides += [f"{k}={v}" for k, v in params.items()]
+        overrides = [f"{k}={v}" for k, v in params.items()]
+        overrides += list(config.hydra.overrides.task)
         parsed = OverridesParser.create().parse_overrides(overrides)
         sizes = {}
         for ov in parsed:
@@ -49,8 +55,9 @@ class SweepReport(Callback):
             (sweep_dir / ".lfdbench_progress").unlink(missing_ok=True)
         except OSError:  # an unusable folder is reported once, by the sweeper, next
             pass
+        self._started = time.time()
         try:
-            atomic_write_json(sweep_dir / ".lfdbench_sweep.json",
+            atomic_write_json(sweep_dir / MANIFEST,
                               {"n_jobs": count_sweep_jobs(config),
                                "command": "lfdbench " + " ".join(sys.argv[1:]),
                                "started": now_iso()})
@@ -61,6 +68,17 @@ class SweepReport(Callback):
         from .report import write_report
 
         sweep_dir = Path(config.hydra.sweep.dir)
+        manifest = sweep_dir / MANIFEST
+        started = getattr(self, "_started", None)
+        if started is not None and manifest.is_file():
+            try:
+                made = json.loads(manifest.read_text())
+                launcher = config.hydra.get("launcher") or {}
+                made.update(finished=now_iso(), wall_s=round(time.time() - started, 1),
+                            workers=launcher.get("n_jobs"), machine=machine_summary())
+                atomic_write_json(manifest, made)
+            except (OSError, ValueError, OutputError) as exc:
+                print(f"lfdbench: could not record the sweep's wall time: {exc}", file=sys.stderr)
         written = write_report(sweep_dir)
         for path in written:
             print(f"wrote {path}")

@@ -15,11 +15,14 @@ from typing import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.sparse import block_diag
 
 from .errors import ConfigError
 
 #: statuses a trajectory can end with
 STATUSES = ("horizon", "goal", "diverged", "nonfinite", "solver_failed")
+#: what integrates a start once the adaptive solver stalls on it
+FALLBACKS = ("bdf", "none")
 
 
 @dataclass(frozen=True)
@@ -39,12 +42,15 @@ class IntegratorSettings:
     windows: int = 30
     #: field evaluations one window may take before the start is stopped as
     #: ``solver_failed`` (a stiff or blowing-up field can otherwise need millions)
-    max_evals: int = 10000
-    #: what to do in a window where the adaptive solver stalls: ``"rk4"`` integrates
-    #: that window by classic RK4 with ``fallback_substeps`` steps per output interval
-    #: (recorded in the trajectory), ``"none"`` stops the start as ``solver_failed``
-    fallback: str = "none"
-    fallback_substeps: int = 4
+    max_evals: int = 2000
+    #: what to do with a start whose adaptive solve stalls: ``"bdf"`` integrates it from that
+    #: window on by scipy's implicit BDF at the same tolerances (a stiff layer, such as the
+    #: thin region where a corrected field turns, is what stalls an explicit solver), recorded
+    #: in the trajectory; ``"none"`` stops it as ``solver_failed``
+    fallback: str = "bdf"
+    #: field evaluations a window may take in the fallback before the start is stopped as
+    #: ``solver_failed``
+    fallback_max_evals: int = 10000
 
     def __post_init__(self):
         if self.method not in ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA"):
@@ -53,9 +59,9 @@ class IntegratorSettings:
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not v > 0:
                 raise ConfigError(f"integrator.{key} must be a positive number, got {v!r}")
-        if self.fallback not in ("rk4", "none"):
-            raise ConfigError(f"integrator.fallback must be 'rk4' or 'none', got {self.fallback!r}")
-        for key in ("windows", "max_evals", "fallback_substeps"):
+        if self.fallback not in FALLBACKS:
+            raise ConfigError(f"integrator.fallback must be one of {FALLBACKS}, got {self.fallback!r}")
+        for key in ("windows", "max_evals", "fallback_max_evals"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"integrator.{key} must be a positive integer, got {v!r}")
@@ -180,7 +186,7 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
     status = np.array(["horizon"] * n_starts, dtype=object)
     messages = [""] * n_starts
     active = np.ones(n_starts, bool)
-    fallbacks = np.zeros(n_starts, int)  # windows integrated by the fixed-step fallback
+    fallbacks = np.zeros(n_starts, int)  # windows integrated by the stiff (BDF) fallback
 
     def settle(i: int, a: int, b: int) -> bool:
         """Check samples a..b-1 of start i at once; True if it finished there."""
@@ -211,23 +217,40 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
             active[i] = False
 
     edges = np.unique(np.linspace(0, len(t) - 1, settings.windows + 1).round().astype(int))
+    # A start whose adaptive solve stalls once stays with the stiff fallback for the rest of its
+    # horizon: a stiff field stalls the explicit solver again in every later window, and
+    # detecting that costs max_evals evaluations each time.
+    stiff = np.zeros(n_starts, bool)
+    stiff_from = np.full(n_starts, np.nan)
     for a, b in zip(edges[:-1], edges[1:]):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
+        if not active.any():
             break
-        for group in _solve_window(f, xs, idx, t, a, b, bound_, settings):
-            ok, sub, ys, msg = group
-            if msg == FALLBACK:
-                fallbacks[sub[0]] += 1
-            if not ok:
+        stalled = []
+        for ok, sub, ys, msg in _solve_window(f, xs, np.flatnonzero(active & ~stiff), t, a, b,
+                                              bound_, settings, settings.method):
+            if not ok and settings.fallback != "none":
+                stalled.extend(sub)
+            elif not ok:
                 for i in sub:
                     status[i], end[i], messages[i] = "solver_failed", a + 1, msg
                     active[i] = False
+            else:
+                xs[sub, a + 1:b + 1] = ys
+        if stalled:
+            stiff[stalled] = True
+            stiff_from[stalled] = t[a]
+        for ok, sub, ys, msg in _solve_window(f, xs, np.flatnonzero(active & stiff), t, a, b,
+                                              bound_, settings, "BDF"):
+            fallbacks[sub] += 1
+            if ok:
+                xs[sub, a + 1:b + 1] = ys
                 continue
-            for j, i in enumerate(sub):
-                xs[i, a + 1:b + 1] = ys[j]
-                if settle(i, a + 1, b + 1):
-                    active[i] = False
+            for i in sub:
+                status[i], end[i], active[i] = "solver_failed", a + 1, False
+                messages[i] = f"{msg} (BDF, after the adaptive {settings.method} stalled)"
+        for i in np.flatnonzero(active):
+            if settle(i, a + 1, b + 1):
+                active[i] = False
         # A non-finite velocity freezes a start inside the bound; catch it here.
         still = np.flatnonzero(active)
         if still.size:
@@ -248,21 +271,25 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
         info, msg = {}, messages[i]
         if fallbacks[i]:
             info["fallback_windows"] = int(fallbacks[i])
-            note = (f"adaptive solver stalled in {fallbacks[i]} window(s); integrated there by "
-                    f"fixed-step RK4 ({settings.fallback_substeps} steps per output interval)")
+            info["fallback_from_t"] = float(stiff_from[i] - t[0])
+            note = (f"{settings.method} stalled at t={stiff_from[i] - t[0]:.4g}; integrated from "
+                    f"there by BDF (implicit, same tolerances; {fallbacks[i]} window(s))")
             msg = f"{msg}; {note}" if msg else note
         out.append(Trajectory(t[:k].copy(), xi.copy(), vi, str(status[i]), t_goal, msg, info))
     return out
 
 
-def _solve_window(f, xs, idx, t, a, b, bound, settings):
-    """Integrate the active starts ``idx`` from t[a] to t[b].
+def _solve_window(f, xs, idx, t, a, b, bound, settings, method):
+    """Integrate the starts ``idx`` from t[a] to t[b] with scipy's ``method``.
 
     Yields ``(ok, starts, states (len(starts), b - a, n_dims), message)``. If
     the batch solve fails, each start is retried alone so one bad start cannot
-    take the others down.
+    take the others down. For an implicit method the batch's Jacobian is
+    declared block diagonal (starts do not interact), so its finite
+    differences cost ``n_dims`` field calls whatever the batch size.
     """
     n_dims = xs.shape[2]
+    budget = settings.max_evals if method == settings.method else settings.fallback_max_evals
 
     def solve(sub):
         k = len(sub)
@@ -270,8 +297,8 @@ def _solve_window(f, xs, idx, t, a, b, bound, settings):
 
         def rhs(_t, y):
             calls[0] += 1
-            if calls[0] > settings.max_evals:
-                raise _Stalled(f"integration stalled: more than {settings.max_evals} field "
+            if calls[0] > budget:
+                raise _Stalled(f"integration stalled: more than {budget} field "
                                f"evaluations between t={t[a]:.4g} and t={t[b]:.4g} (stiff or "
                                "blowing-up field)")
             X = y.reshape(k, n_dims)
@@ -285,15 +312,20 @@ def _solve_window(f, xs, idx, t, a, b, bound, settings):
             return V.ravel()
 
         y0 = xs[sub, a].ravel()
+        extra = {}
+        if method in ("BDF", "Radau", "LSODA"):
+            extra["jac_sparsity"] = block_diag([np.ones((n_dims, n_dims))] * k, format="csc")
         try:
-            sol = solve_ivp(rhs, (t[a], t[b]), y0, method=settings.method, t_eval=t[a + 1:b + 1],
-                            rtol=settings.rtol, atol=settings.atol)
+            sol = solve_ivp(rhs, (t[a], t[b]), y0, method=method, t_eval=t[a + 1:b + 1],
+                            rtol=settings.rtol, atol=settings.atol, **extra)
         except _Stalled as exc:
             return False, str(exc)
         if sol.status < 0 or sol.y.shape[1] != b - a:
             return False, sol.message
         return True, sol.y.reshape(k, n_dims, b - a).transpose(0, 2, 1)
 
+    if idx.size == 0:
+        return
     ok, res = solve(idx)
     if ok:
         yield True, idx, res, ""
@@ -302,46 +334,10 @@ def _solve_window(f, xs, idx, t, a, b, bound, settings):
         ok_i, res_i = solve(np.array([i]))
         if ok_i:
             yield True, [i], res_i, ""
-        elif settings.fallback == "rk4":
-            yield True, [i], _fixed_step_rk4(f, xs[i, a], t[a:b + 1], bound,
-                                             settings.fallback_substeps)[None], FALLBACK
         else:
             yield False, [i], None, f"solver failed: {res_i}"
 
 
-FALLBACK = "fallback"
-
-
-def _fixed_step_rk4(f, x0, t, bound, substeps):
-    """Classic RK4 from ``x0`` over the output times ``t`` (``substeps`` steps per interval).
-
-    The fallback where the adaptive solver stalls (a chattering, switching or
-    very stiff field): it always progresses, as a fixed-rate controller would,
-    and the freeze rule keeps a blowing-up state at the bound.
-
-    Returns
-    -------
-    ndarray, shape (len(t) - 1, n_dims): the states at ``t[1:]``.
-    """
-    def g(x):
-        with np.errstate(all="ignore"):
-            v = np.asarray(f(x[None]), float)[0]
-        if not np.all(np.isfinite(v)) or not np.linalg.norm(x) <= bound:
-            return np.zeros_like(x)
-        return v
-
-    x = np.array(x0, float)
-    out = np.empty((len(t) - 1, len(x)))
-    for k in range(len(t) - 1):
-        h = (t[k + 1] - t[k]) / substeps
-        for _ in range(substeps):
-            k1 = g(x)
-            k2 = g(x + 0.5 * h * k1)
-            k3 = g(x + 0.5 * h * k2)
-            k4 = g(x + h * k3)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        out[k] = x
-    return out
 
 
 class _Stalled(Exception):

@@ -26,7 +26,7 @@ def mean_pointwise_error(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.mean(np.linalg.norm(a - b, axis=1)))
 
 
-def dtw_distance(a: np.ndarray, b: np.ndarray) -> float:
+def dtw_distance(a: np.ndarray, b: np.ndarray, max_dist: float | None = None) -> float:
     """Dynamic-time-warping distance with Euclidean local cost, plain accumulated sum.
 
     dtaidistance's default (``inner_dist='squared euclidean'``) accumulates
@@ -39,11 +39,31 @@ def dtw_distance(a: np.ndarray, b: np.ndarray) -> float:
     ----------
     a : ndarray, shape (n_a, n_dims)
     b : ndarray, shape (n_b, n_dims)
+    max_dist : float, optional
+        Give up (and return inf) once the distance is known to exceed this.
     """
     # dtaidistance's C kernel needs writeable buffers (demonstrations are read-only)
     a = np.array(a, dtype=np.double, order="C", copy=True)
     b = np.array(b, dtype=np.double, order="C", copy=True)
-    return float(dtw_ndim.distance(a, b, inner_dist="euclidean", use_c=True))
+    extra = {} if max_dist is None or not np.isfinite(max_dist) else {"max_dist": float(max_dist)}
+    return float(dtw_ndim.distance(a, b, inner_dist="euclidean", use_c=True, **extra))
+
+
+def min_dtw_distance(a: np.ndarray, refs) -> float:
+    """Smallest :func:`dtw_distance` from ``a`` to any of ``refs``.
+
+    Exact: each later reference is abandoned once it cannot beat the best so far,
+    which on a 30 T grid rollout skips most of the dynamic program.
+
+    Parameters
+    ----------
+    a : ndarray, shape (n_a, n_dims)
+    refs : sequence of ndarray, each (n_b, n_dims)
+    """
+    best = np.inf
+    for b in refs:
+        best = min(best, dtw_distance(a, b, max_dist=best))
+    return float(best)
 
 
 def dtw_distance_reference(a: np.ndarray, b: np.ndarray) -> float:

@@ -659,7 +659,8 @@ def _sampled_K(field: PolynomialField, X: np.ndarray, metric: np.ndarray, h: flo
 
 def contraction_certificate(field: PolynomialField, paths: Sequence[PiecewisePolynomialPath],
                             demos: Sequence[Demonstration], metric: np.ndarray, tau: float, *,
-                            required: bool, sos_check: dict | None = None) -> dict:
+                            required: bool, sos_check: dict | None = None,
+                            sos_tau: float | None = None) -> dict:
     """Everything about contraction of ``field`` along ``paths`` (original units).
 
     Parameters
@@ -677,6 +678,9 @@ def contraction_certificate(field: PolynomialField, paths: Sequence[PiecewisePol
         is None and ``applicable`` False.
     sos_check : dict, optional
         Result of :func:`lfdbench.sos.check_interval_certificate`.
+    sos_tau : float, optional
+        The rate the SOS check's matrices subtract (the rate solved for, which
+        a ``tau_margin`` puts above ``tau``); default ``tau``.
     """
     path_pts = np.vstack([p.dense() for p in paths])
     raw_pts = np.vstack([d.x for d in demos])
@@ -701,7 +705,7 @@ def contraction_certificate(field: PolynomialField, paths: Sequence[PiecewisePol
     rate = tau
     if sos_check is not None:
         lower = min(sos_check["lambda_min_lower_bound"])
-        certified = tau + min(lower, 0.0) / out["metric_min_eig"]
+        certified = (tau if sos_tau is None else sos_tau) + min(lower, 0.0) / out["metric_min_eig"]
         out["sos"] = sos_check
         out["certified_rate"] = float(certified)
         rate = certified
@@ -778,6 +782,10 @@ class PolynomialVectorField(Method):
                 raise ConfigError(f"tau must be a positive number (a rate in 1/s), got {tau!r}")
             if self.solver_options is not None and not isinstance(self.solver_options, dict):
                 raise ConfigError(f"solver_options must be a mapping, got {self.solver_options!r}")
+            margin = self.tau_margin
+            if isinstance(margin, bool) or not isinstance(margin, (int, float)) or \
+                    not (np.isfinite(margin) and 0 <= margin < 1):
+                raise ConfigError(f"tau_margin must be a number in [0, 1), got {margin!r}")
             sos.resolve_solver(self.solver, self.formulation)
 
     # -- fitting ----------------------------------------------------------
@@ -812,7 +820,8 @@ class PolynomialVectorField(Method):
         self.fit_info_ = info
         grams = None
         if self.contracting:
-            coef, grams, solve_info = self._solve_sos(basis, scaled, loss, metric, tau)
+            coef, grams, solve_info = self._solve_sos(basis, scaled, loss, metric,
+                                                      (1.0 + self.tau_margin) * tau)
         else:
             t0 = time.perf_counter()
             coef, solve_info = loss.least_squares()
@@ -833,6 +842,13 @@ class PolynomialVectorField(Method):
                          "certificate_s": t_end - t_solved, "total_s": t_end - t_start}
         if self.contracting and not info["certificate"]["verified"]:
             cert = info["certificate"]
+            if solve_info["status"] != "optimal":
+                raise FitFailed("solver_inaccurate",
+                                f"{solve_info['solver']} stopped with status "
+                                f"{solve_info['status']!r} ({solve_info.get('solver_status')}) "
+                                f"after {solve_info.get('iterations')} iterations, and its "
+                                f"solution certifies rate {cert.get('certified_rate')} < tau = "
+                                f"{tau} (max sampled eigenvalue {cert['max_eig_path']:.3g})", info)
             raise FitFailed("certificate_failed",
                             f"the solver said {solve_info['status']!r} but the independent check "
                             f"certifies rate {cert.get('certified_rate')} < tau = {tau} "
@@ -857,7 +873,9 @@ class PolynomialVectorField(Method):
         info = {**result.info, "build_s": build_s, "sos_degree": form.degree,
                 "sos_form": form.kind, "gram_block_sizes": list(form.block_sizes),
                 **program.size_info()}
-        if result.status != "optimal":
+        # An inaccurate solution (an iteration limit) is kept for the independent check: fit
+        # accepts it only if the certificate verifies, and fails it as solver_inaccurate if not.
+        if result.status not in ("optimal", "optimal_inaccurate") or result.x is None:
             kind = {"infeasible": "infeasible", "infeasible_inaccurate": "infeasible",
                     "optimal_inaccurate": "solver_inaccurate", "unbounded": "unbounded",
                     "unbounded_inaccurate": "unbounded", "user_limit": "solver_limit"
@@ -894,14 +912,18 @@ class PolynomialVectorField(Method):
         field = self.field_ if field is None else field
         grams = self.grams_ if grams is None else grams
         metric, tau = self.metric_, self._tau()
-        sos_check = None
+        sos_check, solved = None, tau
         if self.contracting and grams is not None:
+            # the Gram matrices certify the rate the program asked for
+            solved = (1.0 + self.tau_margin) * tau
             degree = path_degree_bound(field.degree, max(p.degree for p in self.paths_))
             form = sos.interval_sos_form(degree, field.n_dims)
             sos_check = sos.check_interval_certificate(
-                form, grams, lambda u: self._constraint_values(field, self.paths_, metric, tau, u))
+                form, grams,
+                lambda u: self._constraint_values(field, self.paths_, metric, solved, u))
         return contraction_certificate(field, self.paths_, validate_demos(demos), metric, tau,
-                                       required=self.contracting, sos_check=sos_check)
+                                       required=self.contracting, sos_check=sos_check,
+                                       sos_tau=solved)
 
     @staticmethod
     def _constraint_values(field, paths, metric, tau, u):
@@ -951,6 +973,7 @@ class PolynomialVectorField(Method):
                               "(Dette-Studden form on u in [-1, 1])",
                 "gram_basis": "kron(Chebyshev T_0..T_m in u, I_n)",
                 "identity_imposed": "at deg + 1 Chebyshev points per piece",
+                "rate_solved_for": f"(1 + {self.tau_margin}) tau; the certificate checks tau",
                 "metric": "identity" if self.metric is None else self.metric,
                 "solver": str(self.solver).upper(),
                 "formulation": self._formulation_used(),
@@ -959,7 +982,9 @@ class PolynomialVectorField(Method):
                 "objective_scaling": "loss / total duration (mean squared velocity error)",
                 "coefficient_whitening": f"C = T Y, T from the SVD of the loss factor, "
                                          f"singular values floored at {WHITENING_FLOOR} s_max",
-                "certificate_acceptance": f"certified rate >= (1 - {RATE_TOLERANCE}) tau",
+                "certificate_acceptance": f"certified rate >= (1 - {RATE_TOLERANCE}) tau; a "
+                                          "solution the solver calls inaccurate (iteration "
+                                          "limit) is kept only if it passes this check",
             })
         else:
             out["solver"] = "numpy.linalg.lstsq on the loss factor (minimum norm)"

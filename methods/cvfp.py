@@ -46,6 +46,11 @@ class CVFP(PolynomialVectorField):
         Adds ``ridge * T_total * ||C||^2`` (scaled coefficients) to the loss; 0 is
         the paper's loss. A small value (1e-6) picks, among fields the data
         hardly distinguish, one with small coefficients (wider contraction tube).
+    tau_margin : float
+        The program asks for rate ``(1 + tau_margin) tau`` while the certificate
+        still checks ``tau``: room for a first-order solver's (SCS) residuals, so
+        that an iteration-limited solution can still be certified. 0 (default)
+        solves for tau itself.
     """
 
     name = "cvfp"
@@ -55,7 +60,8 @@ class CVFP(PolynomialVectorField):
     def __init__(self, degree: int = 5, tau: float = 1.0, metric: list | None = None,
                  solver: str = "CLARABEL", solver_options: dict | None = None,
                  formulation: str = "auto", path_degree: int = 1, path_pieces: int | None = None,
-                 path_tol: float = 0.02, goal_equilibrium: bool = True, ridge: float = 0.0):
+                 path_tol: float = 0.02, goal_equilibrium: bool = True, ridge: float = 0.0,
+                 tau_margin: float = 0.0):
         self.degree = degree
         self.tau = tau
         self.metric = metric
@@ -67,3 +73,4 @@ class CVFP(PolynomialVectorField):
         self.path_tol = path_tol
         self.goal_equilibrium = goal_equilibrium
         self.ridge = ridge
+        self.tau_margin = tau_margin

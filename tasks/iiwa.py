@@ -30,7 +30,7 @@ episode ends and the joint is recorded (pybullet's limits are soft).
 The cube is grasped by a virtual gripper: when the pick phase ends with the
 tool point within ``grasp_tolerance`` of the cube centre, the cube is fixed to
 the flange; when the place phase ends it is released and allowed to settle,
-and ``cube_in_tray`` is recorded (a detail, not part of success).
+and ``cube_in_tray`` is recorded (part of success).
 
 Conditions (``condition``; ``n_episodes`` seeded runs each, Figure 6):
 ``home``; ``noise_0.05`` and ``noise_0.1`` (home plus U[-a, a] per joint);
@@ -46,9 +46,13 @@ collision-free; stored in ``lfdbench/data/iiwa_demos_v1.npz`` and reproduced by
 :func:`generate_demonstrations`. Variation 0 is the nominal demonstration;
 variations 1.. jitter the intermediate waypoints and the pace (seeded).
 
-Success of an episode: both phases stop (speed criterion) within
-``goal_tolerance`` rad (Euclidean joint error) of their demonstrations' final
-configuration, without emergency brake.
+Success of an episode is the task's: both phases stop by the speed criterion, the
+pick phase ends with a grasp, the released cube lies in the tray, and there was
+no emergency brake and no collision. Separately, ``AtGoal`` counts the episodes
+whose phases both stopped within ``goal_tolerance`` rad (Euclidean joint error)
+of their demonstrations' final configurations: with a slow contraction rate
+(tau = 0.1) the speed rule stops a phase about ``stop_speed / rate`` from its
+goal, so the two criteria differ.
 
 Arrays (``EvalResult.arrays``; ``k`` is the episode index 0..n_episodes-1)
 -------------------------------------------------------------------------
@@ -410,7 +414,8 @@ class IiwaPickPlace(Task):
     max_duration_factor : float
         A phase is cut (not converged) after this times its demonstration's duration.
     goal_tolerance : float
-        Joint error (rad, Euclidean) within which a stopped phase reached its goal.
+        Joint error (rad, Euclidean) within which a stopped phase counts as at its
+        goal (metric ``AtGoal``; not part of success).
     brake_margin : float
         Emergency brake when a joint comes this close (rad) to a limit.
     joint_speed_limits : list of float, optional
@@ -450,7 +455,7 @@ class IiwaPickPlace(Task):
     name: ClassVar[str] = "iiwa"
     version: ClassVar[int] = 1
     metric_names: ClassVar[tuple[str, ...]] = (
-        "Successes", "SuccessRate", "EmergencyBrakes", "BrakeJoints", "Collisions",
+        "Successes", "SuccessRate", "AtGoal", "EmergencyBrakes", "BrakeJoints", "Collisions",
         "MinClearance", "CompletionTime", "MeanJointDeviation", "MaxJointDeviation",
         "MeanToolDeviation", "MaxToolDeviation")
     lower_is_better: ClassVar[frozenset[str]] = frozenset({
@@ -464,11 +469,11 @@ class IiwaPickPlace(Task):
                  joint_speed_limits: Sequence[float] | None = None, grasp_tolerance: float = 0.03,
                  settle_time: float = 1.0, noise: float | None = None,
                  obstacle_radius: float = 0.05,
-                 obstacle_center: Sequence[float] = (0.69, 0.0, 0.40),
-                 moving_center: Sequence[float] = (0.66, 0.15, 0.39),
+                 obstacle_center: Sequence[float] = (0.65, 0.2, 0.40),
+                 moving_center: Sequence[float] = (0.65, 0.2, 0.40),
                  obstacle_direction: Sequence[float] = (1.0, 0.0, 0.0),
                  obstacle_amplitude: float = 0.15, obstacle_period: float = 4.0,
-                 alpha: float = 6e-8, r: float = 10.0, modulation_margin: float = 0.05,
+                 alpha: float = 2e-8, r: float = 10.0, modulation_margin: float = 0.05,
                  map_step: float = 0.2, map_joints: Sequence[int] = (1, 2, 3, 4),
                  voxel_size: float = 0.05, point_spacing: float = 0.025,
                  cache_dir: str | None = None, demo_file: str | None = None):
@@ -744,10 +749,12 @@ class IiwaPickPlace(Task):
         by_joint: dict[int, int] = {}
         for e in brakes:
             by_joint[e["brake_joint"]] = by_joint.get(e["brake_joint"], 0) + 1
-        notes = {}
+        notes = {"Successes": "grasped, placed in the tray, no brake, no collision",
+                 "AtGoal": f"both phases stopped within {self.goal_tolerance} rad of their goals"}
         metrics = {
             "Successes": f"{len(ok)}/{n}",
             "SuccessRate": len(ok) / n,
+            "AtGoal": f"{sum(e['at_goal'] for e in episodes)}/{n}",
             "EmergencyBrakes": len(brakes),
             "BrakeJoints": ", ".join(f"J{j}x{c}" for j, c in sorted(by_joint.items())) or "none",
             "Collisions": sum(bool(e["collided"]) for e in episodes),
@@ -926,7 +933,14 @@ class IiwaPickPlace(Task):
                 for _ in range(int(round(float(self.settle_time) * int(self.physics_rate)))):
                     pb.stepSimulation(**kw)
                 cube_in_tray = scene.cube_in_tray()
-                status = "success" if all(pi["converged"] for pi in phase_info) else "off_goal"
+                if collided_with:
+                    status = "collision"
+                elif not phase_info[0]["grasped"]:
+                    status = "missed_grasp"
+                elif not cube_in_tray:
+                    status = "not_in_tray"
+                else:
+                    status = "success"
         finally:
             pb.disconnect(cid)
         rec = {"t": np.array(rec_t), "q": np.array(rec_q), "qdot": np.array(rec_qd),
@@ -936,7 +950,9 @@ class IiwaPickPlace(Task):
             rec["obstacle"] = np.array(rec_obs)
         dev = self._deviation(rec)
         success = status == "success" and brake_joint is None
-        ep = {"status": status, "success": bool(success), "start_q": np.asarray(start_q).tolist(),
+        at_goal = len(phase_info) == len(PHASES) and all(pi["converged"] for pi in phase_info)
+        ep = {"status": status, "success": bool(success), "at_goal": bool(at_goal),
+              "start_q": np.asarray(start_q).tolist(),
               "phases": phase_info, "brake_joint": brake_joint,
               "brake_joint_name": None if brake_joint is None else self.chain_.joint_names[brake_joint - 1],
               "brake_time": brake_time, "collided": bool(collided_with),

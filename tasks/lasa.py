@@ -33,8 +33,8 @@ import scipy.io
 from lfdbench.demos import Demonstration, validate_demos
 from lfdbench.errors import ConfigError, LfdBenchError
 from lfdbench.integrate import IntegratorSettings, Trajectory
-from lfdbench.metrics import (discrete_frechet_batch, dtw_distance, grid_starts, mean_pointwise_error,
-                              normalised_dtw, swept_error_area)
+from lfdbench.metrics import (discrete_frechet_batch, grid_starts, mean_pointwise_error,
+                              min_dtw_distance, normalised_dtw, swept_error_area)
 from lfdbench.task import EvalResult, Task
 
 PYLASA_VERSION = "0.1.1"
@@ -289,8 +289,7 @@ class LASA(Task):
         for k, traj in enumerate(grid):
             arrays[f"grid/{k}/t"] = traj.t
             arrays[f"grid/{k}/x"] = traj.x
-            dtws = [dtw_distance(traj.x, d.x) for d in self.demos_]
-            grid_dtw.append(min(dtws))
+            grid_dtw.append(min_dtw_distance(traj.x, [d.x for d in self.demos_]))
             grid_dist.append(float(np.linalg.norm(traj.x[-1])))
             if traj.reached_goal:
                 grid_durations.append(traj.t_goal)
@@ -314,15 +313,17 @@ class LASA(Task):
         everything = [*repro.values(), *long_trajs, *grid]
         n_fallback = sum(1 for tr in everything if tr.info.get("fallback_windows"))
         n_stalled = sum(1 for tr in everything if tr.status == "solver_failed")
+        settings = integrator or IntegratorSettings()
         if n_stalled:
             notes["DivergedRollouts"] = (
-                f"{n_stalled} of these stalled the adaptive integrator (more than "
-                f"{(integrator or IntegratorSettings()).max_evals} field evaluations in one of "
-                "the 30 windows of a rollout: a stiff, chattering or blowing-up field) and count "
-                "as not reaching the goal")
+                f"{n_stalled} of these stalled the integrator (more than "
+                f"{settings.max_evals} field evaluations in one of the {settings.windows} windows "
+                f"of a rollout" + (f", then more than {settings.fallback_max_evals} for BDF"
+                                   if settings.fallback == "bdf" else "")
+                + ": a stiff, chattering or blowing-up field) and count as not reaching the goal")
         if n_fallback:
-            notes["Integration"] = (f"{n_fallback} of the 30 rollouts stalled the adaptive solver "
-                                    "somewhere and were integrated there by fixed-step RK4 "
+            notes["Integration"] = (f"{n_fallback} of the 30 rollouts stalled the explicit solver "
+                                    "somewhere and were integrated from there by implicit BDF "
                                     "(see the rollout messages in run.json)")
         metrics["IntegrationSpeed"] = float(np.mean(speeds))
         metrics["SweptErrorArea"] = mean_of("swept_error_area", everyone)

@@ -213,6 +213,7 @@ def test_stand_in_field_succeeds_from_home(home_task, home_result):
     m = home_result.metrics
     assert list(m) == list(IiwaPickPlace.metric_names)
     assert m["Successes"] == "1/1" and m["EmergencyBrakes"] == 0 and m["Collisions"] == 0
+    assert m["AtGoal"] == "1/1" and home_result.details["episodes"][0]["at_goal"]
     ep = home_result.details["episodes"][0]
     assert ep["status"] == "success" and ep["phases"][0]["grasped"] and ep["cube_in_tray"]
     assert all(p["end"] == "stopped" and p["final_error"] <= 0.02 for p in ep["phases"])
@@ -239,6 +240,18 @@ def test_control_runs_at_50_hz_on_a_250_hz_physics_step(home_result):
     cmd, qd = home_result.arrays["ep0_command"], home_result.arrays["ep0_qdot"]
     moving = np.linalg.norm(cmd[:-1], axis=1) > 0.05
     assert np.abs(qd[1:][moving] - cmd[:-1][moving]).max() < 5e-3
+
+
+def test_success_is_the_task_not_the_joint_error():
+    """An arm that never moves misses the grasp: not a success, and not at its goals either."""
+    task = IiwaPickPlace(n_episodes=1).load()
+    still = {"pick": ConstantField(np.zeros(7)), "place": ConstantField(np.zeros(7))}
+    result = task.evaluate(still)
+    ep = result.details["episodes"][0]
+    assert [p["end"] for p in ep["phases"]] == ["stopped", "stopped"]
+    assert ep["status"] == "missed_grasp" and not ep["success"] and not ep["at_goal"]
+    assert result.metrics["Successes"] == "0/1" and result.metrics["AtGoal"] == "0/1"
+    assert "grasped, placed in the tray" in result.notes["Successes"]
 
 
 def test_commands_are_clipped_to_the_speed_limits():

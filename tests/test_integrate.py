@@ -75,15 +75,33 @@ def test_a_stiff_start_is_stopped_without_stalling_the_batch():
 
     starts = np.array([[4.5, 0.0], [1.0, 0.0]])
     t = np.linspace(0, 2, 201)
-    out = integrate_field(f, starts, t, settings=IntegratorSettings(max_evals=2000))
+    out = integrate_field(f, starts, t, settings=IntegratorSettings(max_evals=2000, fallback="none"))
     assert out[0].status == "solver_failed" and "more than 2000 field evaluations" in out[0].message
     assert out[1].status == "horizon"
     np.testing.assert_allclose(out[1].x[-1], [np.exp(-2.0), 0.0], rtol=1e-5)
-    # with the fixed-step fallback the stalled start goes on, and its record says so
-    out = integrate_field(f, starts, t, settings=IntegratorSettings(max_evals=2000, fallback="rk4"))
-    assert out[0].info["fallback_windows"] >= 1 and "fixed-step RK4" in out[0].message
+    # with the stiff fallback the stalled start goes on, and its record says so
+    out = integrate_field(f, starts, t, settings=IntegratorSettings(max_evals=2000, fallback="bdf"))
+    assert out[0].info["fallback_windows"] >= 1 and "integrated from there by BDF" in out[0].message
     assert len(out[0].t) > 1 and out[1].info == {}
     np.testing.assert_allclose(out[1].x[-1], [np.exp(-2.0), 0.0], rtol=1e-5)
+
+
+def test_a_stiff_layer_is_integrated_by_the_bdf_fallback():
+    # x2 relaxes onto sin(x1) at rate 1e6: an explicit solver needs ~1e6 steps, BDF a few dozen
+    def f(X):
+        return np.column_stack([-X[:, 0], -1e6 * (X[:, 1] - np.sin(X[:, 0]))])
+
+    starts = np.array([[1.0, 0.0], [0.5, 2.0]])
+    t = np.linspace(0, 2, 51)
+    stopped = integrate_field(f, starts, t, settings=IntegratorSettings(fallback="none"))
+    assert [tr.status for tr in stopped] == ["solver_failed"] * 2
+    out = integrate_field(f, starts, t, settings=IntegratorSettings())
+    for tr, x1 in zip(out, starts[:, 0]):
+        assert tr.status == "horizon" and len(tr.t) == len(t)
+        assert tr.info["fallback_from_t"] == 0.0 and "by BDF" in tr.message
+        exact = x1 * np.exp(-t[1:])
+        np.testing.assert_allclose(tr.x[1:, 0], exact, rtol=1e-4)
+        np.testing.assert_allclose(tr.x[5:, 1], np.sin(exact[4:]), atol=1e-4)
 
 
 def test_harness_integrator_moves_the_angle_numbers_by_less_than_0_1_mm():

@@ -74,3 +74,15 @@ def test_grid_spans_floor_to_ceil_in_three_steps():
     assert g.shape == (16, 2)
     assert sorted(set(g[:, 0])) == pytest.approx([-44, -44 + 44 / 3, -44 + 88 / 3, 0])
     assert sorted(set(g[:, 1])) == pytest.approx([-4, -4 + 41 / 3, -4 + 82 / 3, 37])
+
+
+def test_min_dtw_with_early_abandoning_equals_the_plain_minimum():
+    from lfdbench.metrics import min_dtw_distance
+
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        a = np.cumsum(rng.standard_normal((rng.integers(5, 300), 2)), axis=0)
+        refs = [np.cumsum(rng.standard_normal((rng.integers(5, 200), 2)), axis=0)
+                + rng.normal(0, 5, 2) for _ in range(rng.integers(1, 8))]
+        plain = min(dtw_distance(a, b) for b in refs)
+        assert min_dtw_distance(a, refs) == pytest.approx(plain, rel=1e-12)

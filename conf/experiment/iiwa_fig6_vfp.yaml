@@ -1,5 +1,6 @@
 # @package _global_
-# The VF-P (no contraction) half of the seed paper's Figure 6, degree 2 as CVF-P.
+# The VF-P (no contraction) half of the seed paper's Figure 6: degree 2 and the same data,
+# ridge and task settings as iiwa_fig6 (CVF-P), only the contraction constraint is off.
 defaults:
   - override /method: vfp
   - override /task: iiwa
@@ -7,6 +8,9 @@ name: iiwa_fig6
 output_root: results
 method:
   degree: 2
+  ridge: 1.0e-6
+task:
+  n_demos: 3
 hydra:
   mode: MULTIRUN
   sweeper:

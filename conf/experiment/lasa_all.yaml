@@ -5,7 +5,7 @@ defaults:
   - override /hydra/launcher: local_parallel
 name: lasa_all
 output_root: results
-figures: false
+figures: true
 hydra:
   mode: MULTIRUN
   sweeper:

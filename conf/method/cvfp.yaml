@@ -11,3 +11,4 @@ path_pieces: null       # null: fewest pieces with max position error <= path_to
 path_tol: 0.02          # 2 % of the data extent (about 1 mm on Angle)
 goal_equilibrium: true  # no constant term: f(goal = origin) = 0
 ridge: 0.0             # 0: the paper's loss; e.g. 1e-6 breaks ties where the data leave f free
+tau_margin: 0.0        # solve for (1 + tau_margin) tau, certify tau: room for SCS's residuals

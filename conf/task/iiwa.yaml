@@ -9,21 +9,21 @@ physics_rate: 250           # Hz; must be a multiple of control_rate (5 substeps
 stop_speed: 0.01            # rad/s: a phase ends when |qdot| falls below this ...
 stop_gate: 0.5              # s: ... but not before this far into the phase
 max_duration_factor: 3.0    # a phase is cut (not converged) after 3x its demonstration's duration
-goal_tolerance: 0.02        # rad (Euclidean joint error) for a phase to count as reaching its goal
+goal_tolerance: 0.02        # rad (Euclidean joint error): a stopped phase this close counts as at its goal (AtGoal)
 brake_margin: 0.05          # rad: emergency brake this close to a joint limit
 joint_speed_limits: null    # rad/s per joint; null = the URDF's
 grasp_tolerance: 0.03       # m: tool point to cube centre for the virtual gripper to grasp
 settle_time: 1.0            # s simulated after the release
 noise: null                 # start-noise half-width override (null: from condition)
 obstacle_radius: 0.05       # m
-obstacle_center: [0.69, 0.0, 0.40]   # static sphere; cuts ~2 cm into the demonstrated arm path
-moving_center: [0.66, 0.15, 0.39]    # moving sphere: centre of its oscillation
+obstacle_center: [0.65, 0.2, 0.40]   # static sphere: cuts 2.1 cm into the place demonstration's arm, 17.7 cm from the pick's
+moving_center: [0.65, 0.2, 0.40]     # moving sphere: centre of its oscillation
 obstacle_direction: [1.0, 0.0, 0.0]  # across the place path
 obstacle_amplitude: 0.15    # m
 obstacle_period: 4.0        # s (phase drawn per episode)
 # modulation f~ = f + alpha h, h = sum_c sum_{j in IK(c)} (x - j) / |x - j|^r; alpha refers to
 # this r, this map grid and voxel size (the map's density scales h)
-alpha: 6.0e-8
+alpha: 2.0e-8
 r: 10.0
 modulation_margin: 0.05     # m: obstacle voxels = voxel centres within radius + margin
 map_step: 0.2               # rad: joints 1-4 on a 0.2 rad grid -> 30 x 21 x 30 x 21 = 396,900 configs

@@ -115,10 +115,11 @@ hydra:
     hydra: []
     task:
     - +experiment=iiwa_fig6_vfp
+    - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=iiwa_fig6_vfp
+    override_dirname: +experiment=iiwa_fig6_vfp,progress=false
     id: ???
     num: ???
     config_name: config
@@ -165,12 +166,12 @@ method:
   path_pieces: null
   path_tol: 0.02
   goal_equilibrium: true
-  ridge: 0.0
+  ridge: 1.0e-06
 task:
   name: iiwa
   condition: home
   n_episodes: 8
-  n_demos: 1
+  n_demos: 3
   control_rate: 50
   physics_rate: 250
   stop_speed: 0.01
@@ -184,20 +185,20 @@ task:
   noise: null
   obstacle_radius: 0.05
   obstacle_center:
-  - 0.69
-  - 0.0
+  - 0.65
+  - 0.2
   - 0.4
   moving_center:
-  - 0.66
-  - 0.15
-  - 0.39
+  - 0.65
+  - 0.2
+  - 0.4
   obstacle_direction:
   - 1.0
   - 0.0
   - 0.0
   obstacle_amplitude: 0.15
   obstacle_period: 4.0
-  alpha: 6.0e-08
+  alpha: 2.0e-08
   r: 10.0
   modulation_margin: 0.05
   map_step: 0.2
@@ -216,9 +217,9 @@ integrator:
   rtol: 1.0e-06
   atol: 1.0e-06
   windows: 30
-  max_evals: 10000
-  fallback: none
-  fallback_substeps: 4
+  max_evals: 2000
+  fallback: bdf
+  fallback_max_evals: 10000
 name: iiwa_fig6
 output_root: results
 force: false
@@ -226,4 +227,4 @@ retry_failed: false
 timeout_s: 1800
 figures: true
 save_rollouts: true
-progress: true
+progress: false

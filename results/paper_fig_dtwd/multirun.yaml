@@ -127,10 +127,11 @@ hydra:
     hydra: []
     task:
     - +experiment=paper_fig_dtwd
+    - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=paper_fig_dtwd
+    override_dirname: +experiment=paper_fig_dtwd,progress=false
     id: ???
     num: ???
     config_name: config
@@ -200,9 +201,9 @@ integrator:
   rtol: 1.0e-06
   atol: 1.0e-06
   windows: 30
-  max_evals: 10000
-  fallback: none
-  fallback_substeps: 4
+  max_evals: 2000
+  fallback: bdf
+  fallback_max_evals: 10000
 name: paper_fig_dtwd
 output_root: results
 force: false
@@ -210,4 +211,4 @@ retry_failed: false
 timeout_s: 1800
 figures: true
 save_rollouts: true
-progress: true
+progress: false

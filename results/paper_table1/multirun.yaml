@@ -115,11 +115,11 @@ hydra:
     hydra: []
     task:
     - +experiment=paper_table1
-    - force=true
+    - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=paper_table1,force=true
+    override_dirname: +experiment=paper_table1,progress=false
     id: ???
     num: ???
     config_name: config
@@ -189,14 +189,14 @@ integrator:
   rtol: 1.0e-06
   atol: 1.0e-06
   windows: 30
-  max_evals: 10000
-  fallback: none
-  fallback_substeps: 4
+  max_evals: 2000
+  fallback: bdf
+  fallback_max_evals: 10000
 name: paper_table1
 output_root: results
-force: true
+force: false
 retry_failed: false
 timeout_s: 1800
 figures: true
 save_rollouts: true
-progress: true
+progress: false
