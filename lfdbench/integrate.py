@@ -4,7 +4,9 @@
 (one vectorised call of ``f`` per solver stage), stops each start at the goal
 ball, and bounds divergence: a start whose state leaves the bound or whose
 velocity is not finite is frozen, marked and dropped from the batch, so a
-diverging rollout ends and never crashes the evaluation.
+diverging rollout ends and never crashes the evaluation. A start that stalls
+the explicit solver (a stiff layer) is integrated from there on by implicit BDF,
+and its trajectory records it.
 """
 
 from __future__ import annotations
@@ -40,8 +42,9 @@ class IntegratorSettings:
     #: number of windows the horizon is split into; after each window, finished
     #: starts leave the batch
     windows: int = 30
-    #: field evaluations one window may take before the start is stopped as
-    #: ``solver_failed`` (a stiff or blowing-up field can otherwise need millions)
+    #: field evaluations one window may take before the explicit solver counts as stalled on
+    #: a start (a stiff or blowing-up field can otherwise need millions); the start then goes
+    #: to the fallback
     max_evals: int = 2000
     #: what to do with a start whose adaptive solve stalls: ``"bdf"`` integrates it from that
     #: window on by scipy's implicit BDF at the same tolerances (a stiff layer, such as the
@@ -336,8 +339,6 @@ def _solve_window(f, xs, idx, t, a, b, bound, settings, method):
             yield True, [i], res_i, ""
         else:
             yield False, [i], None, f"solver failed: {res_i}"
-
-
 
 
 class _Stalled(Exception):

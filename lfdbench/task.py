@@ -57,6 +57,8 @@ class Task:
     metric_names: ClassVar[tuple[str, ...]] = ()
     #: metrics where lower is better (for ranks); others are higher-is-better
     lower_is_better: ClassVar[frozenset[str]] = frozenset()
+    #: metrics the report tabulates variant by method across a family (default: the first four)
+    headline_metrics: ClassVar[tuple[str, ...]] = ()
 
     @property
     def task_id(self) -> str:

@@ -458,6 +458,9 @@ class IiwaPickPlace(Task):
         "Successes", "SuccessRate", "AtGoal", "EmergencyBrakes", "BrakeJoints", "Collisions",
         "MinClearance", "CompletionTime", "MeanJointDeviation", "MaxJointDeviation",
         "MeanToolDeviation", "MaxToolDeviation")
+    headline_metrics: ClassVar[tuple[str, ...]] = (
+        "Successes", "AtGoal", "EmergencyBrakes", "BrakeJoints", "Collisions", "MinClearance",
+        "MeanJointDeviation")
     lower_is_better: ClassVar[frozenset[str]] = frozenset({
         "EmergencyBrakes", "Collisions", "CompletionTime", "MeanJointDeviation",
         "MaxJointDeviation", "MeanToolDeviation", "MaxToolDeviation"})

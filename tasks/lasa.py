@@ -115,6 +115,8 @@ class LASA(Task):
     version = 1
     metric_names = METRICS
     lower_is_better = frozenset(set(METRICS) - {"NumberReachedGoal", "GridFractionReachedGoal"})
+    headline_metrics = ("TrainingTrajectoryError", "TestTrajectoryError", "NumberReachedGoal",
+                        "GridFractionReachedGoal", "GridDTWD", "DivergedRollouts")
 
     def __init__(self, shape: str = "Angle", train: Sequence[int] = (1, 2, 3, 4),
                  test: Sequence[int] = (5, 6, 7), goal_radius: float = 1.0,

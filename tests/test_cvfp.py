@@ -219,3 +219,20 @@ def test_ridge_picks_smaller_coefficients_among_near_ties():
     assert ridged.fit_info_["certificate"]["verified"] is True
     assert ridged.fit_info_["coef_max_abs"] < 0.5 * plain.fit_info_["coef_max_abs"]
     assert ridged.fit_info_["loss"] < 1.1 * plain.fit_info_["loss"]
+
+
+def test_an_iteration_limited_solution_is_kept_only_if_it_certifies():
+    """SCS stopped early: without room it falls short of tau and fails; with tau_margin the
+    same iteration budget certifies tau, and the record says the solve was inaccurate."""
+    from lfdbench.tasks.lasa import LASA
+
+    demos = LASA(shape="Angle").load().fit_sets()["main"]
+    short = {"solver": "SCS", "solver_options": {"max_iters": 500}}
+    with pytest.raises(FitFailed, match=r"optimal_inaccurate.*certifies rate") as err:
+        CVFP(**short).fit(demos)
+    assert err.value.status == "solver_inaccurate"
+    model = CVFP(**short, tau_margin=0.05).fit(demos)
+    cert = model.fit_info_["certificate"]
+    assert model.fit_info_["solve"]["status"] == "optimal_inaccurate"
+    assert cert["verified"] and cert["certified_rate"] >= 1.0
+    assert model.choices()["rate_solved_for"].startswith("(1 + 0.05) tau")

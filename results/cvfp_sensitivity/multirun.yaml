@@ -128,10 +128,11 @@ hydra:
     hydra: []
     task:
     - +experiment=cvfp_sensitivity
+    - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=cvfp_sensitivity
+    override_dirname: +experiment=cvfp_sensitivity,progress=false
     id: ???
     num: ???
     config_name: config
@@ -184,6 +185,7 @@ method:
   path_tol: 0.02
   goal_equilibrium: true
   ridge: 0.0
+  tau_margin: 0.0
 task:
   name: lasa
   shape: Angle
@@ -206,9 +208,9 @@ integrator:
   rtol: 1.0e-06
   atol: 1.0e-06
   windows: 30
-  max_evals: 10000
-  fallback: none
-  fallback_substeps: 4
+  max_evals: 2000
+  fallback: bdf
+  fallback_max_evals: 10000
 name: cvfp_sensitivity
 output_root: results
 force: false
@@ -216,4 +218,4 @@ retry_failed: false
 timeout_s: 1800
 figures: false
 save_rollouts: true
-progress: true
+progress: false
