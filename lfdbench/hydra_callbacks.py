@@ -46,6 +46,12 @@ def count_sweep_jobs(config: DictConfig) -> int | None:
         return None
 
 
+def _sweep_key(command: str) -> str:
+    """What makes two sweep commands the same sweep: the experiment overlay, if any."""
+    overlays = [tok for tok in command.split() if tok.startswith("+experiment=")]
+    return " ".join(overlays) or command
+
+
 class SweepReport(Callback):
     """Writes ``.lfdbench_sweep.json`` at the start and the tables at the end of a sweep."""
 
@@ -56,11 +62,17 @@ class SweepReport(Callback):
         except OSError:  # an unusable folder is reported once, by the sweeper, next
             pass
         self._started = time.time()
+        command = "lfdbench " + " ".join(sys.argv[1:])
+        try:  # other experiments writing into this folder (e.g. iiwa_fig6 + iiwa_fig6_vfp) stay listed
+            before = json.loads((sweep_dir / MANIFEST).read_text())
+            earlier = [m for m in before.pop("earlier", []) + [before]
+                       if _sweep_key(m.get("command", "")) != _sweep_key(command)]
+        except (OSError, ValueError, AttributeError):
+            earlier = []
         try:
             atomic_write_json(sweep_dir / MANIFEST,
-                              {"n_jobs": count_sweep_jobs(config),
-                               "command": "lfdbench " + " ".join(sys.argv[1:]),
-                               "started": now_iso()})
+                              {"n_jobs": count_sweep_jobs(config), "command": command,
+                               "started": now_iso(), "earlier": earlier})
         except OutputError:  # the sweeper's own folder creation reports it, once, next
             pass
 

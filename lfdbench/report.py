@@ -547,15 +547,18 @@ def write_index(results_dir) -> Path:
         if manifest.is_file():
             import json
 
-            made = json.loads(manifest.read_text())
-            took = ""
-            if made.get("wall_s") is not None:
-                box = made.get("machine") or {}
-                took = (f"; the sweep took {made['wall_s'] / 60:.1f} min wall with "
-                        f"{made.get('workers') or 1} worker(s) on {box.get('cpu', '?')}, "
-                        f"{box.get('logical_cores', '?')} cores")
-            lines += [f"Made by `{made.get('command')}` (last started {made.get('started', '?')}"
-                      f"{took}).", ""]
+            latest = json.loads(manifest.read_text())
+            made_by = []
+            for made in latest.get("earlier", []) + [latest]:
+                took = ""
+                if made.get("wall_s") is not None:
+                    box = made.get("machine") or {}
+                    took = (f"; the sweep took {made['wall_s'] / 60:.1f} min wall with "
+                            f"{made.get('workers') or 1} worker(s) on {box.get('cpu', '?')}, "
+                            f"{box.get('logical_cores', '?')} cores")
+                made_by.append(f"`{made.get('command')}` (last started "
+                               f"{made.get('started', '?')}{took})")
+            lines += ["Made by " + "; then ".join(made_by) + ".", ""]
         if records:
             n_failed = sum(r["status"] == "failed" for r in records)
             methods = sorted({r["method"]["name"] for r in records})

@@ -32,3 +32,24 @@ def test_table1_differences_are_all_explained():
     for method in ("DMP", "SEDS", "CLFDM", "CVF-P", "VF-P"):
         assert f"| {method} |" in text or f"| {method} " in text, method
     assert "UNEXPLAINED" not in text
+
+
+def test_index_lists_every_experiment_that_wrote_into_a_folder(tmp_path):
+    import json
+
+    from lfdbench.hydra_callbacks import _sweep_key
+    from lfdbench.report import write_index
+
+    assert _sweep_key("lfdbench +experiment=a force=true") == _sweep_key("lfdbench +experiment=a")
+    assert _sweep_key("lfdbench +experiment=a") != _sweep_key("lfdbench +experiment=b")
+    folder = tmp_path / "results" / "fig"
+    folder.mkdir(parents=True)
+    (folder / "summary.md").write_text("x\n")
+    box = {"cpu": "CPU-X", "logical_cores": 2}
+    (folder / ".lfdbench_sweep.json").write_text(json.dumps({
+        "command": "lfdbench +experiment=b", "started": "t2", "wall_s": 6.0, "workers": 1,
+        "machine": box, "earlier": [{"command": "lfdbench +experiment=a", "started": "t1",
+                                     "wall_s": 66.0, "workers": 2, "machine": box}]}))
+    text = write_index(tmp_path / "results").read_text()
+    assert ("Made by `lfdbench +experiment=a` (last started t1; the sweep took 1.1 min wall with "
+            "2 worker(s) on CPU-X, 2 cores); then `lfdbench +experiment=b`") in text

@@ -115,11 +115,12 @@ hydra:
     hydra: []
     task:
     - +experiment=iiwa_fig6_vfp
+    - force=true
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=iiwa_fig6_vfp,progress=false
+    override_dirname: +experiment=iiwa_fig6_vfp,force=true,progress=false
     id: ???
     num: ???
     config_name: config
@@ -222,7 +223,7 @@ integrator:
   fallback_max_evals: 10000
 name: iiwa_fig6
 output_root: results
-force: false
+force: true
 retry_failed: false
 timeout_s: 1800
 figures: true
