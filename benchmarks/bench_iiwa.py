@@ -105,12 +105,12 @@ def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict,
 
     task = IiwaPickPlace(condition=condition, n_episodes=repeats, cache_dir=cache_dir).load()
     models = {ph: DemoTrackingField().fit(d) for ph, d in task.fit_sets().items()}
-    starts, phases = task.start_states(0), task.obstacle_phases(0)
-    task.run_episode(models, starts[0], obstacle_phase=float(phases[0]))  # warm-up
+    starts, crossings = task.start_states(0), task.crossing_times(0)
+    task.run_episode(models, starts[0], crossing_time=float(crossings[0]))  # warm-up
     walls, per20, cpu20, sims, records = [], [], [], [], []
     for k in range(repeats):
         t, c = time.perf_counter(), time.thread_time()
-        ep, rec = task.run_episode(models, starts[k], obstacle_phase=float(phases[k]))
+        ep, rec = task.run_episode(models, starts[k], crossing_time=float(crossings[k]))
         wall, cpu = time.perf_counter() - t, time.thread_time() - c
         walls.append(wall)
         sims.append(ep["duration"])

@@ -35,7 +35,9 @@ and ``cube_in_tray`` is recorded (part of success).
 Conditions (``condition``; ``n_episodes`` seeded runs each, Figure 6):
 ``home``; ``noise_0.05`` and ``noise_0.1`` (home plus U[-a, a] per joint);
 ``obstacle_static`` (a sphere in the demonstrated place path);
-``obstacle_moving`` (the sphere oscillating across that path, seeded phase).
+``obstacle_moving`` (the sphere crossing that path once, at constant speed, at a seeded
+time during the place phase: it comes from outside the workspace and leaves again, as a
+person's hand or a passing object would).
 Obstacles are kinematic and do not push the arm; touching one counts as a
 collision (pybullet closest points < 0).
 
@@ -431,11 +433,15 @@ class IiwaPickPlace(Task):
     obstacle_center : list of 3 float
         Position of the static obstacle, m.
     moving_center : list of 3 float
-        Centre of the moving obstacle's oscillation, m.
+        Middle of the moving obstacle's pass, m.
     obstacle_direction : list of 3 float
         Direction of the moving obstacle's oscillation.
-    obstacle_amplitude, obstacle_period : float
-        m and s; the phase is drawn per episode (seeded).
+    obstacle_speed, obstacle_travel : float
+        The moving sphere's speed (m/s) and the length of its straight pass (m), centred on
+        ``moving_center``; it rests at the ends of the pass before and after.
+    crossing_window : list of 2 float
+        The episode time (s) at which it passes ``moving_center`` is drawn uniformly from
+        this window per episode (seeded).
     alpha, r : float
         Modulation strength and decay exponent (:mod:`lfdbench.modulation`).
     modulation_margin : float
@@ -453,7 +459,7 @@ class IiwaPickPlace(Task):
     """
 
     name: ClassVar[str] = "iiwa"
-    version: ClassVar[int] = 1
+    version: ClassVar[int] = 2  # 2: task-level success (AtGoal beside it), one-pass moving obstacle
     metric_names: ClassVar[tuple[str, ...]] = (
         "Successes", "SuccessRate", "AtGoal", "EmergencyBrakes", "BrakeJoints", "Collisions",
         "MinClearance", "CompletionTime", "MeanJointDeviation", "MaxJointDeviation",
@@ -475,7 +481,8 @@ class IiwaPickPlace(Task):
                  obstacle_center: Sequence[float] = (0.65, 0.2, 0.40),
                  moving_center: Sequence[float] = (0.65, 0.2, 0.40),
                  obstacle_direction: Sequence[float] = (1.0, 0.0, 0.0),
-                 obstacle_amplitude: float = 0.15, obstacle_period: float = 4.0,
+                 obstacle_speed: float = 0.2, obstacle_travel: float = 0.8,
+                 crossing_window: Sequence[float] = (7.0, 11.0),
                  alpha: float = 2e-8, r: float = 10.0, modulation_margin: float = 0.05,
                  map_step: float = 0.2, map_joints: Sequence[int] = (1, 2, 3, 4),
                  voxel_size: float = 0.05, point_spacing: float = 0.025,
@@ -498,8 +505,9 @@ class IiwaPickPlace(Task):
         self.obstacle_center = obstacle_center
         self.moving_center = moving_center
         self.obstacle_direction = obstacle_direction
-        self.obstacle_amplitude = obstacle_amplitude
-        self.obstacle_period = obstacle_period
+        self.obstacle_speed = obstacle_speed
+        self.obstacle_travel = obstacle_travel
+        self.crossing_window = crossing_window
         self.alpha = alpha
         self.r = r
         self.modulation_margin = modulation_margin
@@ -556,15 +564,19 @@ class IiwaPickPlace(Task):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ConfigError(f"task.{key} must be a positive integer, got {v!r}")
         for key in ("stop_speed", "max_duration_factor", "goal_tolerance", "brake_margin",
-                    "grasp_tolerance", "obstacle_radius", "obstacle_period", "alpha", "r",
+                    "grasp_tolerance", "obstacle_radius", "obstacle_speed", "alpha", "r",
                     "map_step", "voxel_size", "point_spacing"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
                 raise ConfigError(f"task.{key} must be a positive number, got {v!r}")
-        for key in ("stop_gate", "settle_time", "obstacle_amplitude", "modulation_margin"):
+        for key in ("stop_gate", "settle_time", "obstacle_travel", "modulation_margin"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
                 raise ConfigError(f"task.{key} must be a number >= 0, got {v!r}")
+        window = np.asarray(self.crossing_window, dtype=float)
+        if window.shape != (2,) or not np.all(np.isfinite(window)) or not 0 <= window[0] <= window[1]:
+            raise ConfigError(f"task.crossing_window must be two times 0 <= t0 <= t1 (s), "
+                              f"got {self.crossing_window!r}")
         for key in ("obstacle_center", "moving_center", "obstacle_direction"):
             v = np.asarray(getattr(self, key), dtype=float)
             if v.shape != (3,) or not np.all(np.isfinite(v)):
@@ -650,7 +662,7 @@ class IiwaPickPlace(Task):
                           "motor_force": self.chain_.effort_limits.tolist()},
             "condition": str(self.condition), "n_episodes": int(self.n_episodes),
             "episode_seeds": {"start_noise": "numpy default_rng([seed, episode])",
-                              "obstacle_phase": "numpy default_rng([seed, episode, 1])"},
+                              "crossing_time": "numpy default_rng([seed, episode, 1])"},
             "start": {"home": list(HOME), "noise_half_width": self.start_noise,
                       "noise": "uniform per joint" if self.start_noise else None},
             "phases": {"order": list(PHASES), "stop_speed": self.stop_speed,
@@ -681,9 +693,11 @@ class IiwaPickPlace(Task):
                                                     if self.condition == "obstacle_static"
                                                     else self.moving_center)),
                                  "direction": list(map(float, self.obstacle_direction)),
-                                 "amplitude": self.obstacle_amplitude, "period": self.obstacle_period,
-                                 "motion": "center + amplitude * unit(direction) * sin(2 pi t / period + phase), "
-                                           "phase ~ U[0, 2 pi) per episode" if self.condition == "obstacle_moving"
+                                 "speed": self.obstacle_speed, "travel": self.obstacle_travel,
+                                 "crossing_window": list(map(float, self.crossing_window)),
+                                 "motion": "center + unit(direction) * clip(speed (t - t_cross), "
+                                           "-travel/2, travel/2), t_cross ~ U[crossing_window] per "
+                                           "episode" if self.condition == "obstacle_moving"
                                            else "static"}
             proto["modulation"] = {**self.modulation_.settings(), "margin": self.modulation_margin,
                                    "obstacle_points": "map voxels with centre within radius + margin"}
@@ -699,19 +713,21 @@ class IiwaPickPlace(Task):
             out.append(np.array(HOME) + (rng.uniform(-a, a, 7) if a > 0 else 0.0))
         return np.array(out)
 
-    def obstacle_phases(self, seed: int = 0) -> np.ndarray:
-        """Per-episode phase of the moving obstacle, shape (n_episodes,)."""
-        return np.array([np.random.default_rng([int(seed), k, 1]).uniform(0, 2 * np.pi)
+    def crossing_times(self, seed: int = 0) -> np.ndarray:
+        """Per-episode time (s) at which the moving obstacle passes its centre, shape (n_episodes,)."""
+        lo, hi = map(float, self.crossing_window)
+        return np.array([np.random.default_rng([int(seed), k, 1]).uniform(lo, hi)
                          for k in range(int(self.n_episodes))])
 
-    def obstacle_center_at(self, t: float, phase: float) -> np.ndarray:
+    def obstacle_center_at(self, t: float, crossing_time: float) -> np.ndarray:
         """Obstacle centre at episode time ``t`` (s), shape (3,)."""
         if self.condition != "obstacle_moving":
             return np.asarray(self.obstacle_center, float)
         c = np.asarray(self.moving_center, float)
         d = np.asarray(self.obstacle_direction, float)
-        d = d / np.linalg.norm(d)
-        return c + float(self.obstacle_amplitude) * d * np.sin(2 * np.pi * t / float(self.obstacle_period) + phase)
+        half = 0.5 * float(self.obstacle_travel)
+        s = np.clip(float(self.obstacle_speed) * (t - crossing_time), -half, half)
+        return c + s * d / np.linalg.norm(d)
 
     def evaluate(self, models: dict, *, integrator=None, seed: int = 0) -> EvalResult:
         """Run the condition's episodes with fitted ``{"pick": model, "place": model}``."""
@@ -720,11 +736,11 @@ class IiwaPickPlace(Task):
         if missing:
             raise LfdBenchError(f"iiwa task needs models for {list(PHASES)}, missing {missing}")
         starts = self.start_states(seed)
-        phases = self.obstacle_phases(seed)
+        crossings = self.crossing_times(seed)
         arrays: dict[str, np.ndarray] = {"start_q": starts}
         episodes = []
         for k in range(int(self.n_episodes)):
-            ep, rec = self.run_episode(models, starts[k], obstacle_phase=float(phases[k]))
+            ep, rec = self.run_episode(models, starts[k], crossing_time=float(crossings[k]))
             ep["episode"] = k
             episodes.append(ep)
             for key, val in rec.items():
@@ -741,7 +757,13 @@ class IiwaPickPlace(Task):
                                "joint velocities")
         details = {"episodes": episodes, "condition": str(self.condition)}
         if self.has_obstacle:
-            details["demo_obstacle_clearance"] = self.demo_obstacle_clearance(seed)
+            per_episode = self.demo_obstacle_clearance(seed)
+            details["demo_obstacle_clearance"] = min(per_episode)
+            details["demo_obstacle_clearance_per_episode"] = per_episode
+            hits = sum(c < 0 for c in per_episode)
+            notes["MinClearance"] = (f"smallest over the episodes; replaying the demonstration would "
+                                     f"hit the obstacle in {hits} of {len(per_episode)} episodes "
+                                     f"(closest {min(per_episode):.3f} m)")
             details["ik_map"] = self.map_info_
         return EvalResult(metrics=metrics, arrays=arrays, details=details, notes=notes)
 
@@ -790,33 +812,40 @@ class IiwaPickPlace(Task):
                                                  f"{result.metrics.get('Successes')} successes")
         return [path]
 
-    def demo_obstacle_clearance(self, seed: int = 0) -> float:
-        """Smallest distance (m) between the nominal place demonstration's arm and the obstacle.
+    def demo_obstacle_clearance(self, seed: int = 0) -> list[float]:
+        """Per episode, the smallest distance (m) between the nominal place demonstration's arm
+        and the obstacle, shape (n_episodes,).
 
-        Negative: following the demonstration would hit the obstacle. For the
-        moving obstacle, the smallest over the demonstration with the first
-        episode's obstacle timing, starting when the place phase would start.
+        Negative: replaying the demonstration would hit the obstacle. For the
+        moving obstacle each episode has its own crossing time; the
+        demonstration is replayed from when the place phase would start.
         """
         import pybullet as pb
 
         q = self.demo_q_["place"][0]
         t = self.demos_["place"][0].t + self.demos_["pick"][0].duration
-        phase = float(self.obstacle_phases(seed)[0])
+        crossings = self.crossing_times(seed)
+        if self.condition != "obstacle_moving":
+            crossings = crossings[:1]  # a static sphere: every episode is the same
         cid = pb.connect(pb.DIRECT)
         try:
             scene = _Scene.load(cid, obstacle_radius=float(self.obstacle_radius))
-            best = math.inf
-            for qk, tk in zip(q, t):
-                scene.reset_arm(qk)
-                pb.resetBasePositionAndOrientation(scene.obstacle, self.obstacle_center_at(tk, phase),
-                                                   (0, 0, 0, 1), physicsClientId=cid)
-                best = min(best, scene.clearance(scene.obstacle, 2.0))
-            return float(best)
+            out = []
+            for crossing in crossings:
+                best = math.inf
+                for qk, tk in zip(q, t):
+                    scene.reset_arm(qk)
+                    pb.resetBasePositionAndOrientation(
+                        scene.obstacle, self.obstacle_center_at(tk, float(crossing)), (0, 0, 0, 1),
+                        physicsClientId=cid)
+                    best = min(best, scene.clearance(scene.obstacle, 2.0))
+                out.append(float(best))
         finally:
             pb.disconnect(cid)
+        return out * (int(self.n_episodes) // len(out))
 
     def run_episode(self, models: dict, start_q: np.ndarray, *,
-                    obstacle_phase: float = 0.0) -> tuple[dict, dict]:
+                    crossing_time: float = 0.0) -> tuple[dict, dict]:
         """Run one episode; return (per-episode values, recorded arrays).
 
         The pybullet client is connected here and disconnected on every exit path.
@@ -866,7 +895,7 @@ class IiwaPickPlace(Task):
                     qd = np.array([s[1] for s in states])
                     obstacle_c = None
                     if scene.obstacle is not None:
-                        obstacle_c = self.obstacle_center_at(t, obstacle_phase)
+                        obstacle_c = self.obstacle_center_at(t, crossing_time)
                         pb.resetBasePositionAndOrientation(scene.obstacle, obstacle_c, (0, 0, 0, 1), **kw)
                         pb.performCollisionDetection(**kw)
                         clear = scene.clearance(scene.obstacle, 2.0)
@@ -964,7 +993,7 @@ class IiwaPickPlace(Task):
               "completion_time": float(t) if success else None, "duration": float(t),
               "cube_in_tray": bool(cube_in_tray), "control_steps": ticks,
               "physics_steps": physics_steps, "physics_dt": physics_dt_set,
-              "obstacle_phase": obstacle_phase if self.condition == "obstacle_moving" else None,
+              "crossing_time": crossing_time if self.condition == "obstacle_moving" else None,
               "wall_time": time.perf_counter() - t_wall, **dev}
         return ep, rec
 

@@ -318,8 +318,13 @@ def test_obstacle_condition_end_to_end(tmp_path, tracking_models):
     assert proto["modulation"]["grid"]["step"] == 0.6
     json.dumps(result.details)
     moving = IiwaPickPlace(condition="obstacle_moving", cache_dir=str(tmp_path), **SMALL_MAP)
-    c0, c1 = moving.obstacle_center_at(0.0, 0.3), moving.obstacle_center_at(1.0, 0.3)
-    assert np.linalg.norm(c1 - c0) > 0.01 and np.allclose(c0[1:], c1[1:])
+    # one straight pass at 0.2 m/s through moving_center at the crossing time, resting at its ends
+    at = [moving.obstacle_center_at(t, 9.0) for t in (0.0, 8.0, 9.0, 10.0, 30.0)]
+    centre = np.array(moving.moving_center)
+    assert np.allclose(at[2], centre) and np.allclose(at[3] - at[2], [0.2, 0.0, 0.0])
+    assert np.allclose(at[0], centre - [0.4, 0, 0]) and np.allclose(at[4], centre + [0.4, 0, 0])
+    times = moving.crossing_times(seed=0)
+    assert np.all((7.0 <= times) & (times <= 11.0)) and len(set(times)) == 8
 
 
 def test_figure_is_written(tmp_path, home_result):

@@ -17,10 +17,11 @@ settle_time: 1.0            # s simulated after the release
 noise: null                 # start-noise half-width override (null: from condition)
 obstacle_radius: 0.05       # m
 obstacle_center: [0.65, 0.2, 0.40]   # static sphere: cuts 2.1 cm into the place demonstration's arm, 17.7 cm from the pick's
-moving_center: [0.65, 0.2, 0.40]     # moving sphere: centre of its oscillation
+moving_center: [0.65, 0.2, 0.40]     # moving sphere: middle of its pass
 obstacle_direction: [1.0, 0.0, 0.0]  # across the place path
-obstacle_amplitude: 0.15    # m
-obstacle_period: 4.0        # s (phase drawn per episode)
+obstacle_speed: 0.2         # m/s: the moving sphere crosses the place path once, in a straight pass ...
+obstacle_travel: 0.8        # m: ... this long, centred on moving_center (resting at its ends)
+crossing_window: [7.0, 11.0]  # s: episode time of passing moving_center, drawn per episode (seeded)
 # modulation f~ = f + alpha h, h = sum_c sum_{j in IK(c)} (x - j) / |x - j|^r; alpha refers to
 # this r, this map grid and voxel size (the map's density scales h)
 alpha: 2.0e-8

@@ -197,8 +197,11 @@ task:
   - 1.0
   - 0.0
   - 0.0
-  obstacle_amplitude: 0.15
-  obstacle_period: 4.0
+  obstacle_speed: 0.2
+  obstacle_travel: 0.8
+  crossing_window:
+  - 7.0
+  - 11.0
   alpha: 2.0e-08
   r: 10.0
   modulation_margin: 0.05
