@@ -52,8 +52,9 @@ def dtw_distance(a: np.ndarray, b: np.ndarray, max_dist: float | None = None) ->
 def min_dtw_distance(a: np.ndarray, refs) -> float:
     """Smallest :func:`dtw_distance` from ``a`` to any of ``refs``.
 
-    Exact: each later reference is abandoned once it cannot beat the best so far,
-    which on a 30 T grid rollout skips most of the dynamic program.
+    Exact: each later reference is abandoned once it cannot beat the best so far
+    (dtaidistance's ``max_dist``); that saves the most when the references differ a
+    lot, and little on a 30 T rollout that never reaches the goal.
 
     Parameters
     ----------
