@@ -230,7 +230,8 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
             break
         stalled = []
         for ok, sub, ys, msg in _solve_window(f, xs, np.flatnonzero(active & ~stiff), t, a, b,
-                                              bound_, settings, settings.method):
+                                              bound_, settings, settings.method,
+                                              settings.max_evals):
             if not ok and settings.fallback != "none":
                 stalled.extend(sub)
             elif not ok:
@@ -243,7 +244,8 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
             stiff[stalled] = True
             stiff_from[stalled] = t[a]
         for ok, sub, ys, msg in _solve_window(f, xs, np.flatnonzero(active & stiff), t, a, b,
-                                              bound_, settings, "BDF"):
+                                              bound_, settings, "BDF",
+                                              settings.fallback_max_evals):
             fallbacks[sub] += 1
             if ok:
                 xs[sub, a + 1:b + 1] = ys
@@ -282,8 +284,9 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
     return out
 
 
-def _solve_window(f, xs, idx, t, a, b, bound, settings, method):
-    """Integrate the starts ``idx`` from t[a] to t[b] with scipy's ``method``.
+def _solve_window(f, xs, idx, t, a, b, bound, settings, method, budget):
+    """Integrate the starts ``idx`` from t[a] to t[b] with scipy's ``method``, stopping a
+    solve that takes more than ``budget`` field evaluations.
 
     Yields ``(ok, starts, states (len(starts), b - a, n_dims), message)``. If
     the batch solve fails, each start is retried alone so one bad start cannot
@@ -292,7 +295,6 @@ def _solve_window(f, xs, idx, t, a, b, bound, settings, method):
     differences cost ``n_dims`` field calls whatever the batch size.
     """
     n_dims = xs.shape[2]
-    budget = settings.max_evals if method == settings.method else settings.fallback_max_evals
 
     def solve(sub):
         k = len(sub)

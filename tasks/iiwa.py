@@ -824,9 +824,9 @@ class IiwaPickPlace(Task):
 
         q = self.demo_q_["place"][0]
         t = self.demos_["place"][0].t + self.demos_["pick"][0].duration
-        crossings = self.crossing_times(seed)
-        if self.condition != "obstacle_moving":
-            crossings = crossings[:1]  # a static sphere: every episode is the same
+        moving = self.condition == "obstacle_moving"
+        # a static sphere makes every episode the same: compute it once
+        crossings = self.crossing_times(seed) if moving else [0.0]
         cid = pb.connect(pb.DIRECT)
         try:
             scene = _Scene.load(cid, obstacle_radius=float(self.obstacle_radius))
@@ -842,7 +842,7 @@ class IiwaPickPlace(Task):
                 out.append(float(best))
         finally:
             pb.disconnect(cid)
-        return out * (int(self.n_episodes) // len(out))
+        return out if moving else out * int(self.n_episodes)
 
     def run_episode(self, models: dict, start_q: np.ndarray, *,
                     crossing_time: float = 0.0) -> tuple[dict, dict]:
