@@ -1,10 +1,10 @@
 """Fit time of the baseline methods on LASA Angle, beside the paper's Table 1 TrainingTime.
 
-Each method is built from its Hydra config (``conf/method/<name>.yaml``, its
+Each method is built from its config (the generated ``method/<name>``: its
 defaults if there is none), fitted once untimed (imports, caches), then
 ``--repeats`` times on fresh clones; the median and the spread are reported
-with the machine and its load. CLFDM is included when ``methods/clfdm.py``
-exists.
+with the machine and its load. Each of DMP, SEDS and CLFDM is included when
+it is registered.
 
 Usage::
 
@@ -26,7 +26,6 @@ from pathlib import Path
 
 
 from lfdbench.records import machine_summary
-import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -47,20 +46,16 @@ DIAGNOSTICS = {
 
 
 def default_methods() -> list[str]:
-    names = ["dmp", "seds"]
-    if (REPO / "methods" / "clfdm.py").exists():
-        names.append("clfdm")
-    return names
+    from lfdbench import registry
+
+    return [name for name in ("dmp", "seds", "clfdm") if name in registry.available("method")]
 
 
 def method_config(name: str) -> dict:
-    """Constructor parameters from ``conf/method/<name>.yaml`` (empty if absent)."""
-    path = REPO / "conf" / "method" / f"{name}.yaml"
-    if not path.exists():
-        return {}
-    cfg = yaml.safe_load(path.read_text()) or {}
-    cfg.pop("name", None)
-    return cfg
+    """The method's config: its constructor defaults (the generated ``method/<name>``)."""
+    from lfdbench import registry
+
+    return registry.get_class("method", name).default_params()
 
 
 def machine() -> dict:

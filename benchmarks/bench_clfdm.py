@@ -1,6 +1,6 @@
 """CLF-DM fit time on LASA Angle against the 1.5 s target (the paper's Table 1: 2.8 s).
 
-The method is built from ``conf/method/clfdm.yaml``, fitted once untimed
+The method is built from its generated config ``method/clfdm`` (constructor defaults), fitted once untimed
 (imports, thread-pool set-up), then ``--repeats`` times on fresh clones; the
 median wall-clock and CPU seconds are reported with the phases from
 ``fit_info_`` (EM, CLF optimisation, certificate check), the machine and its
@@ -19,7 +19,6 @@ Writes ``results/benchmarks/clfdm_fit.md`` and ``clfdm_fit.json``.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import statistics
@@ -34,7 +33,6 @@ from bench_baselines import machine, method_config  # noqa: E402  (shared with t
 
 TARGET_SECONDS = 1.5
 PAPER_SECONDS = 2.8
-PAPER_TABLE = Path(os.environ.get("LFDBENCH_SHARED", REPO.parent / "shared")) / "paper" / "table1_angle.csv"
 #: hyper-parameter changes for --sensitivity (each from the config's defaults)
 VARIANTS = [{"n_components": 6}, {"n_components": 8}, {"n_components": 12},
             {"n_components": 15}, {"seed": 1}, {"seed": 2}, {"rho0": 5.0},
@@ -45,7 +43,7 @@ SHOWN = ["TrainingTrajectoryError", "TestTrajectoryError", "DistanceToGoal", "Du
 
 
 def time_fits(params: dict, demos: list, repeats: int) -> dict:
-    from lfdbench.methods.clfdm import CLFDM
+    from lfdbench.methods.gmr import CLFDM
 
     prototype = CLFDM(**params)
     prototype.clone().fit(demos)  # warm-up
@@ -71,10 +69,10 @@ def evaluate(task, model) -> dict:
 
 
 def paper_column() -> dict:
-    if not PAPER_TABLE.exists():
-        return {}
-    with open(PAPER_TABLE) as fh:
-        return {row["metric"]: row["CLFDM"] for row in csv.DictReader(fh)}
+    """The paper's CLFDM column on Angle (the lasa task's reference table), metric -> cell."""
+    from lfdbench.tasks.lasa import LASA
+
+    return dict(LASA(shape="Angle").reference_table().columns["clfdm"])
 
 
 def _box(check: dict) -> str:
@@ -106,7 +104,7 @@ def to_markdown(res: dict, meta: dict, metrics: dict | None, sensitivity: list) 
         f"Load average (1 min) before / after: {meta['load_before']:.2f} / {meta['load_after']:.2f}"
         " (other jobs on the machine inflate wall-clock times; CPU time is less affected).",
         "",
-        f"Config: `conf/method/clfdm.yaml` ({meta['params']}). Training set: demonstrations "
+        f"Config: `method/clfdm`, the constructor defaults ({meta['params']}). Training set: demonstrations "
         f"{meta['train']} of Angle ({info['n_samples']} samples); {meta['repeats']} fits after one "
         "untimed warm-up fit.",
         "",
@@ -135,10 +133,9 @@ def to_markdown(res: dict, meta: dict, metrics: dict | None, sensitivity: list) 
         lines.append(f"| TrainingTime | {res['median']:.3g} (fit-time table) | "
                      f"{paper.get('TrainingTime', '-')} |")
         for k, v in metrics.items():
-            key = "GridDTWD_x1e4" if k == "GridDTWD" else k
             ours = v / 1e4 if k == "GridDTWD" and isinstance(v, float) else v
             name = "GridDTWD (x1e4)" if k == "GridDTWD" else k
-            lines.append(f"| {name} | {_fmt(ours)} | {paper.get(key, '-') or '-'} |")
+            lines.append(f"| {name} | {_fmt(ours)} | {paper.get(k, '-') or '-'} |")
         lines += ["", "GridDTWD is the plain DTW sum at demonstration 1's time step, so slow grid "
                   "rollouts (long GridDuration) raise it.", ""]
     if sensitivity:
@@ -165,7 +162,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "results" / "benchmarks")
     args = parser.parse_args(argv)
 
-    from lfdbench.methods.clfdm import CLFDM
+    from lfdbench.methods.gmr import CLFDM
     from lfdbench.tasks.lasa import LASA
 
     task = LASA(shape="Angle").load()

@@ -128,8 +128,7 @@ def measure_dpp(demos, repeats: int) -> dict:
     """A cvxpy Parameter (DPP) model of the Angle program: compile once, then re-solve."""
     import cvxpy as cp
 
-    from lfdbench import sos
-    from lfdbench.methods.cvfp import CVFP
+    from lfdbench.methods.polyfield import CVFP, sos
 
     model = CVFP().fit(demos)
     program = _angle_program(model, demos)
@@ -151,16 +150,17 @@ def measure_dpp(demos, repeats: int) -> dict:
 
 def _angle_program(model, demos):
     """Rebuild the conic program a fitted CVF-P solved (for the DPP measurement)."""
-    from lfdbench import polyfield as pf
-    from lfdbench import sos
+    from lfdbench.methods.polyfield import sos
+    from lfdbench.methods.polyfield.contraction import contraction_maps, path_degree_bound
+    from lfdbench.methods.polyfield.loss import QuadraticLoss
 
     scale = model.field_.scale
     paths = [p.scaled(1.0 / scale) for p in model.paths_]
     basis = model.field_.basis
     n = basis.n_dims
-    loss = pf.QuadraticLoss.from_paths(basis, paths)
-    form = sos.interval_sos_form(pf.path_degree_bound(model.degree, model.path_degree), n)
-    maps, offset = pf.contraction_maps(basis, paths, model.metric_, model.tau, form.nodes)
+    loss = QuadraticLoss.from_paths(basis, paths)
+    form = sos.interval_sos_form(path_degree_bound(model.degree, model.path_degree), n)
+    maps, offset = contraction_maps(basis, paths, model.metric_, model.tau, form.nodes)
     T = loss.whitening()
     P, q, const = loss.transformed(T).conic_objective()
     return sos.build_program(P, q, maps @ np.kron(T, np.eye(n)), offset, form,
@@ -191,8 +191,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     sys.path.insert(0, str(REPO))
-    from lfdbench.methods.cvfp import CVFP
-    from lfdbench.methods.vfp import VFP
+    from lfdbench.methods.polyfield import CVFP, VFP
 
     reps = 5 if args.quick else args.repeats
     few = 3 if args.quick else 5

@@ -63,12 +63,12 @@ def summary(values) -> dict:
 
 # -- pieces -------------------------------------------------------------------
 def fk_error(n: int = 200) -> dict:
-    from lfdbench.kinematics import pybullet_fk_error
-    from lfdbench.tasks.iiwa import _data_path, iiwa_chain
+    from lfdbench.tasks.iiwa.kinematics import pybullet_fk_error
+    from lfdbench.tasks.iiwa.scene import data_path, iiwa_chain
 
     chain = iiwa_chain()
     q = np.random.default_rng(11).uniform(chain.lower, chain.upper, size=(n, 7))
-    pos, rot = pybullet_fk_error(chain, q, _data_path("kuka_iiwa/model.urdf"))
+    pos, rot = pybullet_fk_error(chain, q, data_path("kuka_iiwa/model.urdf"))
     t = time.perf_counter()
     chain.link_frames(np.random.default_rng(1).uniform(chain.lower, chain.upper, size=(10000, 7)))
     return {"configs": n, "max_position_error_m": pos, "max_rotation_error": rot,
@@ -78,14 +78,14 @@ def fk_error(n: int = 200) -> dict:
 def pybullet_alone(repeats: int) -> dict:
     import pybullet as pb
 
-    from lfdbench.tasks.iiwa import HOME, _Scene
+    from lfdbench.tasks.iiwa.scene import HOME, Scene
 
     walls = []
     for _ in range(repeats):
         t = time.perf_counter()
         cid = pb.connect(pb.DIRECT)
         try:
-            scene = _Scene.load(cid, obstacle_radius=None, physics_dt=1 / 250)
+            scene = Scene.load(cid, obstacle_radius=None, physics_dt=1 / 250)
             scene.reset_arm(HOME)
             for _ in range(1000):  # 20 s at 50 Hz
                 pb.getJointStates(scene.arm, scene.joints, physicsClientId=cid)
@@ -101,7 +101,8 @@ def pybullet_alone(repeats: int) -> dict:
 
 
 def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict, list]:
-    from lfdbench.tasks.iiwa import DemoTrackingField, IiwaPickPlace
+    from lfdbench.tasks.iiwa import IiwaPickPlace
+    from lfdbench.tasks.iiwa.tracking import DemoTrackingField
 
     task = IiwaPickPlace(condition=condition, n_episodes=repeats, cache_dir=cache_dir).load()
     models = {ph: DemoTrackingField().fit(d) for ph, d in task.fit_sets().items()}
@@ -123,7 +124,7 @@ def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict,
 
 
 def modulation_per_step(recorded: list) -> dict:
-    from lfdbench.modulation import ObstacleModulation
+    from lfdbench.tasks.iiwa.modulation import ObstacleModulation
 
     steps, cpus, lookups = [], [], []
     for task, rec in recorded:

@@ -1,6 +1,6 @@
 """How much the harness integrator's settings move the Angle numbers.
 
-The protocol (shared/spec/lasa-protocol.md, "Rollouts") allows an integrator
+The LASA protocol (tasks/lasa/PROTOCOL.md, "Rollouts") allows an integrator
 more accurate than the paper's reference evaluation (RK45, rtol 1e-2, atol
 1e-4) if the choice changes the Angle numbers of a smooth method by less than
 0.1 mm. This script fits a method once on Angle and evaluates it with

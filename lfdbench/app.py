@@ -18,6 +18,9 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from . import runner
+from .configs import register_plugin_configs
+
+register_plugin_configs()  # method/<name> and task/<name>, from the plugins' constructors
 
 EXCLUDED_FROM_JOB = ("hydra",)
 
@@ -82,20 +85,6 @@ def _sweep_total(sweep_dir: Path) -> int | None:
         return None
 
 
-def exit_code_for(failure_kind: str | None) -> int:
-    """The command's exit code for a failed single run (see lfdbench/cli.py)."""
-    kind = failure_kind or ""
-    if kind == "invalid_config":
-        return 2
-    if kind == "InvalidDemonstrationError":
-        return 3
-    if kind.startswith("fit_failed:"):
-        return 5
-    if kind == "OutputError":
-        return 6
-    return 1
-
-
 @hydra.main(version_base="1.3", config_path="pkg://lfdbench.conf", config_name="config")
 def hydra_app(cfg: DictConfig):
     hc = HydraConfig.get()
@@ -122,5 +111,5 @@ def hydra_app(cfg: DictConfig):
         print(format_single_run(rec, job_dir))
         if rec["status"] == "failed":
             # a failed single run is a failed command; a sweep goes on (see the callback)
-            raise SystemExit(exit_code_for(rec.get("failure_kind")))
+            raise SystemExit(rec["exit_code"])
     return rec["status"]

@@ -1,9 +1,13 @@
-"""Machine checks of the method contract (``lfdbench check-method NAME``).
+"""Machine checks of the plugin contract (``lfdbench check-method NAME``, ``check-task NAME``).
 
-In the spirit of scikit-learn's ``check_estimator``: each check builds the
-method with its defaults, runs it on a small synthetic 2-D problem and tests
-one promise of the contract. The test suite runs every check over every
-registered method.
+In the spirit of scikit-learn's ``check_estimator`` / ``parametrize_with_checks``:
+each check is one promise of the contract, run on a fresh instance built from
+the plugin's defaults (methods on a small synthetic 2-D problem). The test
+suite runs one test per (plugin, check) over every registered plugin::
+
+    @pytest.mark.parametrize("name, check", iter_checks("method"), ids=check_id)
+    def test_method_contract(name, check):
+        check(name)
 """
 
 from __future__ import annotations
@@ -12,16 +16,19 @@ import inspect
 import json
 import tempfile
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
 from . import registry
-from .demos import Demonstration
+from .configs import config_node
+from .demos import Demonstration, validate_demos
+from .errors import ContractError
 from .integrate import Trajectory
 from .method import Method, load_model
+from .params import satisfies
+from .task import EvalResult, MetricSpec, Task
 
 
 @dataclass
@@ -56,6 +63,8 @@ def synthetic_demos(n_demos: int = 3, n_steps: int = 200) -> list[Demonstration]
 
 
 class _Context:
+    """A fresh start for one check: the plugin class, synthetic data, its own fitted clone."""
+
     def __init__(self, name: str):
         self.name = name
         self.cls = registry.get_class("method", name)
@@ -66,6 +75,27 @@ class _Context:
         if self._fitted is None:
             self._fitted = self.cls().fit(self.demos)
         return self._fitted
+
+
+class _CheckTask(Task):
+    """The smallest task: what ``skip(task)`` is asked about."""
+
+    name = "contract_check"
+    metrics = (MetricSpec("Error", unit="mm"),)
+
+    @property
+    def n_dims(self):
+        return 2
+
+    def load(self):
+        self.demos_ = synthetic_demos()
+        return self
+
+    def fit_sets(self):
+        return {"main": self.demos_}
+
+    def evaluate(self, models, *, integrator=None, seed=0):
+        return EvalResult(metrics={"Error": 0.0})
 
 
 def _check_constructor(ctx: _Context) -> str:
@@ -161,12 +191,10 @@ def _check_save_load(ctx: _Context) -> str:
 
 
 def _check_skip(ctx: _Context) -> str:
-    from .tasks.lasa import LASA
-
-    answer = ctx.cls().skip(LASA())
+    answer = ctx.cls().skip(_CheckTask().load())
     assert isinstance(answer, tuple) and len(answer) == 2 and isinstance(answer[0], bool), \
         f"skip(task) must return (bool, reason), got {answer!r}"
-    return f"skip(lasa) -> {answer}"
+    return f"skip(task) -> {answer}"
 
 
 def _check_records(ctx: _Context) -> str:
@@ -177,32 +205,42 @@ def _check_records(ctx: _Context) -> str:
     return f"{len(model.choices())} recorded choices"
 
 
-def _check_config(ctx: _Context) -> str:
-    """The method ships a Hydra config whose keys are its parameters."""
-    import yaml
-
-    for pkg in registry.config_packages():
-        try:
-            node = resources.files(pkg).joinpath("method", f"{ctx.name}.yaml")
-            if node.is_file():
-                cfg = yaml.safe_load(node.read_text()) or {}
-                break
-        except (ModuleNotFoundError, FileNotFoundError):
-            continue
-    else:
-        raise AssertionError(f"no config method/{ctx.name}.yaml in {registry.config_packages()}")
-    assert cfg.get("name") == ctx.name, f"config name is {cfg.get('name')!r}, not {ctx.name!r}"
-    keys = set(cfg) - {"name"}
-    params = set(ctx.cls._param_names())
-    assert keys == params, (f"config keys and parameters differ: only in config {sorted(keys - params)}, "
-                            f"only in the constructor {sorted(params - keys)}")
-    registry.check_param_types(ctx.cls, {k: cfg[k] for k in keys}, prefix="method")
-    return f"method/{ctx.name}.yaml lists all {len(keys)} parameters"
+def _check_params_declared(cls, kind: str) -> str:
+    """Every parameter has a declared constraint that its default meets, and the
+    defaults can be written as the generated config."""
+    names = cls._param_names()
+    constraints = cls.param_constraints
+    missing = [n for n in names if n not in constraints]
+    extra = [n for n in constraints if n not in names]
+    assert not missing, f"param_constraints has no entry for {missing}"
+    assert not extra, f"param_constraints names unknown parameters {extra}"
+    defaults = cls.default_params()
+    bad = [n for n in names if not satisfies(defaults[n], constraints[n])]
+    assert not bad, f"defaults break their own constraints: {bad}"
+    try:
+        node = config_node(kind, cls)
+    except ContractError as exc:
+        raise AssertionError(str(exc)) from None
+    return f"{len(names)} parameters constrained; config {kind}/{cls.name} has {len(node) - 1} keys"
 
 
-CHECKS: list[tuple[str, Callable[[_Context], str]]] = [
+def _check_method_params(ctx: _Context) -> str:
+    return _check_params_declared(ctx.cls, "method")
+
+
+def _check_describes_itself(ctx: _Context) -> str:
+    cls = ctx.cls
+    assert isinstance(cls.label(), str) and cls.label(), "display_name must be a non-empty string"
+    assert cls.order is None or (isinstance(cls.order, int) and not isinstance(cls.order, bool)), \
+        f"order must be an integer or None, got {cls.order!r}"
+    assert isinstance(cls.version, str) and cls.version, "version must be a non-empty string"
+    return f"{cls.label()!r}, order {cls.order}, version {cls.version}"
+
+
+METHOD_CHECKS: list[tuple[str, Callable[[_Context], str]]] = [
     ("constructor stores parameters only", _check_constructor),
-    ("config lists every parameter", _check_config),
+    ("every parameter is constrained and configurable", _check_method_params),
+    ("describes itself (display name, order, version)", _check_describes_itself),
     ("predict before fit raises", _check_not_fitted),
     ("fit returns self, learns attributes_", _check_fit_returns_self),
     ("predict is vectorised and finite", _check_predict),
@@ -213,24 +251,142 @@ CHECKS: list[tuple[str, Callable[[_Context], str]]] = [
 ]
 
 
-def check_method(name: str) -> list[CheckResult]:
-    """Run every contract check on method ``name``."""
+
+
+# -- tasks --------------------------------------------------------------------------------------
+class _FieldToGoal(Method):
+    """x' = -x: the field every task can evaluate, fitted to nothing."""
+
+    name = "contract_check_field"
+    param_constraints: dict = {}
+
+    def fit(self, demos):
+        self.n_dims_ = validate_demos(demos)[0].n_dims
+        return self
+
+    def predict(self, X):
+        return -np.asarray(X, float)
+
+
+def _task(name: str) -> Task:
+    return registry.make("task", name)
+
+
+def _check_task_constructor(name: str) -> str:
+    cls = registry.get_class("task", name)
+    obj = cls()
+    names = cls._param_names()
+    attrs = set(vars(obj))
+    assert attrs == set(names), (f"the constructor must only store its parameters; it set "
+                                 f"{sorted(attrs - set(names))} and did not set "
+                                 f"{sorted(set(names) - attrs)}")
+    return _check_params_declared(cls, "task")
+
+
+def _check_task_metrics(name: str) -> str:
+    cls = registry.get_class("task", name)
+    assert cls.metrics and all(isinstance(m, MetricSpec) for m in cls.metrics), \
+        "metrics must be a non-empty tuple of MetricSpec"
+    names = cls.metric_names()
+    assert len(set(names)) == len(names), f"metric names repeat: {names}"
+    task = _task(name)
+    described = json.loads(json.dumps(task.describe()))
+    ref = described.get("reference")
+    if ref:
+        unknown = {m for col in ref["columns"].values() for m in col} - set(names)
+        assert not unknown, f"reference table names undeclared metrics {sorted(unknown)}"
+    assert task.task_id.startswith(f"{cls.name}/") and task.task_id.endswith(f"-v{cls.version}"), \
+        f"task_id {task.task_id!r} is not '<name>/<variant>-v<version>'"
+    return f"{len(names)} metrics with units; id {task.task_id}"
+
+
+def _check_task_data(name: str) -> str:
+    task = _task(name)
+    assert task.load() is task, "load() must return self"
+    sets = task.fit_sets()
+    assert isinstance(sets, dict) and sets, "fit_sets() must return a non-empty dict"
+    for set_name, demos in sets.items():
+        assert demos and all(isinstance(d, Demonstration) for d in demos), \
+            f"fit set {set_name!r} must be a non-empty list of Demonstration"
+        validate_demos(demos)
+        assert demos[0].n_dims == task.n_dims, f"fit set {set_name!r} is not {task.n_dims}-D"
+    json.dumps(task.fingerprint())
+    json.dumps(task.protocol())
+    return f"fit sets {sorted(sets)}, {task.n_dims}-D"
+
+
+def _check_task_evaluate(name: str) -> str:
+    task = _task(name).load()
+    models = {k: _FieldToGoal().fit(d) for k, d in task.fit_sets().items()}
+    result = task.evaluate(models, seed=0)
+    assert isinstance(result, EvalResult), "evaluate must return an EvalResult"
+    declared = set(task.metric_names())
+    missing = declared - set(result.metrics) - {"TrainingTime"}
+    assert not missing, f"evaluate did not report declared metrics {sorted(missing)}"
+    json.dumps(result.details, default=float)
+    return f"{len(result.metrics)} metrics for x' = -x"
+
+
+TASK_CHECKS: list[tuple[str, Callable[[str], str]]] = [
+    ("constructor stores parameters only; every parameter constrained", _check_task_constructor),
+    ("metrics declared with units; describe() is JSON", _check_task_metrics),
+    ("load and fit_sets give valid demonstrations", _check_task_data),
+    ("evaluate reports every declared metric", _check_task_evaluate),
+]
+
+
+def _run(label: str, fn: Callable[[], str]) -> CheckResult:
     try:
-        ctx = _Context(name)
+        return CheckResult(label, True, fn())
+    except Exception as exc:
+        msg = str(exc) if isinstance(exc, AssertionError) else f"{type(exc).__name__}: {exc}"
+        return CheckResult(label, False, msg)
+
+
+def method_check(label: str) -> Callable[[str], str]:
+    """The method check called ``label``, as a function of the plugin name (fresh context)."""
+    fn = dict(METHOD_CHECKS)[label]
+    return lambda name: fn(_Context(name))
+
+
+def iter_checks(kind: str, names=None) -> Iterator[tuple[str, str, Callable[[str], str]]]:
+    """``(plugin name, check label, check)`` for every check of every plugin of ``kind``.
+
+    Each check builds its plugin afresh from the name; use with pytest's parametrize.
+    """
+    names = list(names) if names is not None else list(registry.loadable(kind))
+    checks = [(label, method_check(label)) for label, _ in METHOD_CHECKS] if kind == "method" \
+        else TASK_CHECKS
+    for name in names:
+        for label, fn in checks:
+            yield name, label, fn
+
+
+def check_id(value) -> str:
+    """Readable pytest ids for :func:`iter_checks` parameters."""
+    return value if isinstance(value, str) else ""
+
+
+def _check_all(kind: str, name: str) -> list[CheckResult]:
+    try:
+        registry.get_class(kind, name)
     except Exception as exc:
         return [CheckResult("plugin loads", False, f"{type(exc).__name__}: {exc}")]
-    results = []
-    for label, fn in CHECKS:
-        try:
-            results.append(CheckResult(label, True, fn(ctx)))
-        except Exception as exc:
-            msg = str(exc) if isinstance(exc, AssertionError) else f"{type(exc).__name__}: {exc}"
-            results.append(CheckResult(label, False, msg))
-    return results
+    return [_run(label, lambda fn=fn: fn(name)) for _, label, fn in iter_checks(kind, [name])]
 
 
-def format_checks(name: str, results: list[CheckResult]) -> str:
-    lines = [f"check-method {name}:"]
+def check_method(name: str) -> list[CheckResult]:
+    """Run every contract check on method ``name``, each from a fresh instance."""
+    return _check_all("method", name)
+
+
+def check_task(name: str) -> list[CheckResult]:
+    """Run every contract check on task ``name``."""
+    return _check_all("task", name)
+
+
+def format_checks(name: str, results: list[CheckResult], kind: str = "method") -> str:
+    lines = [f"check-{kind} {name}:"]
     for r in results:
         lines.append(f"  [{'PASS' if r.passed else 'FAIL'}] {r.name}" + (f": {r.message}" if r.message else ""))
     n_fail = sum(not r.passed for r in results)

@@ -1,7 +1,8 @@
 """The ``lfdbench`` command.
 
 ``lfdbench [hydra overrides]`` runs a job (``-m`` for a sweep); the
-sub-commands ``list``, ``check-method NAME`` and ``report DIR`` do the rest.
+sub-commands ``list``, ``check-method NAME``, ``check-task NAME``, ``report DIR``
+and ``index DIR`` do the rest.
 
 Exit codes: 0 success; 1 a run failed or an unexpected error; 2 bad
 configuration or usage; 3 invalid demonstrations; 4 a plugin breaks the
@@ -17,7 +18,7 @@ import sys
 
 from .errors import ConfigError, LfdBenchError
 
-SUBCOMMANDS = ("list", "check-method", "report", "index")
+SUBCOMMANDS = ("list", "check-method", "check-task", "report", "index")
 #: OSErrors that mean "the outputs cannot be written here" (exit code 6)
 OUTPUT_ERRNOS = (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC,
                  errno.EDQUOT, errno.EISDIR)
@@ -97,6 +98,8 @@ def _subcommand(argv: list[str]) -> int:
     sub.add_parser("list", help="every registered method and task, with its source and version")
     p = sub.add_parser("check-method", help="check a method plugin against the contract")
     p.add_argument("names", nargs="+", metavar="NAME")
+    p = sub.add_parser("check-task", help="check a task plugin against the contract")
+    p.add_argument("names", nargs="+", metavar="NAME")
     p = sub.add_parser("report", help="tables from the run records under DIR")
     p.add_argument("dir")
     p.add_argument("--out", default=None, help="output folder (default: DIR)")
@@ -106,13 +109,15 @@ def _subcommand(argv: list[str]) -> int:
 
     if args.command == "list":
         return _list()
-    if args.command == "check-method":
-        from .checks import check_method, format_checks
+    if args.command in ("check-method", "check-task"):
+        from .checks import check_method, check_task, format_checks
 
+        kind = args.command.split("-")[1]
+        check = check_method if kind == "method" else check_task
         failed = 0
         for name in args.names:
-            results = check_method(name)
-            print(format_checks(name, results))
+            results = check(name)
+            print(format_checks(name, results, kind))
             failed += sum(not r.passed for r in results)
         return 4 if failed else 0
     if args.command == "report":
@@ -137,6 +142,7 @@ def _subcommand(argv: list[str]) -> int:
 
 
 def _list() -> int:
+    """Every plugin with its source and version; one that cannot be imported says why."""
     from . import registry
 
     rows = []
@@ -147,7 +153,7 @@ def _list() -> int:
                 version = str(cls.version)
                 doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
             except LfdBenchError as exc:
-                version, doc = "?", f"cannot load: {exc}"
+                version, doc = "?", f"cannot be loaded: {exc}"
             rows.append((kind, name, version, info.source, doc))
     widths = [max(len(r[i]) for r in rows + [("kind", "name", "version", "source", "")])
               for i in range(4)]

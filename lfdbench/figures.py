@@ -1,38 +1,56 @@
 """Figures written beside a run.
 
-:func:`plot_field` draws a learned 2-D field like the seed paper's Figure 3:
-the demonstrations (dotted), the model's piecewise-polynomial fit of them
-(solid, if it has one), the field as a streamplot, and where the model reports
-a contraction certificate, the region where the field is ``tau/2``-contracting
-(light) and the empirical contraction tube around the fitted paths (dark).
-Matplotlib is used through its object API with the Agg canvas, so no global
-backend or pyplot state is touched.
+:func:`save_png` writes any matplotlib figure atomically. :func:`plot_field`
+draws any fitted 2-D field (what :meth:`lfdbench.Method.write_figures` does by
+default): the demonstrations dotted, the field as a streamplot, the goal; a
+plugin adds its own layers (CVF-P: its contraction region and tube, its fitted
+paths) through ``layers`` and ``curves``. Matplotlib is used through its object
+API with the Agg canvas, so no global backend or pyplot state is touched.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
-from .demos import Demonstration
+
+def save_png(fig, path, *, dpi: int = 110, tight: bool = True) -> Path:
+    """Write a matplotlib figure as PNG atomically (like every lfdbench output) and close it."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from .records import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
-def plot_field(model, demos: Sequence[Demonstration], path, *, grid_points: int = 200,
-               margin: float = 0.15, dpi: int = 120) -> Path:
+def plot_field(model, demos: Sequence, path, *, layers: Callable | None = None,
+               curves: Sequence[tuple[np.ndarray, str, str]] = (), title: str | None = None,
+               grid_points: int = 200, margin: float = 0.15, dpi: int = 120) -> Path:
     """Write a PNG of a fitted 2-D field.
 
     Parameters
     ----------
     model : lfdbench.Method
-        Fitted; ``predict`` maps ``(N, 2)`` to ``(N, 2)``. Optional extras used
-        when present: ``paths_`` (fitted paths with ``dense()``), ``field_``
-        (with ``jacobian``), ``fit_info_["certificate"]``.
+        Fitted; ``predict`` maps ``(N, 2)`` to ``(N, 2)``.
     demos : sequence of Demonstration
         Drawn dotted.
     path : str or Path
         Output file (``.png``).
+    layers : callable, optional
+        ``layers(ax, GX, GY, grid) -> [(colour, legend text), ...]`` draws
+        shaded regions under the streamplot; ``grid`` is ``(grid_points**2, 2)``
+        and ``GX, GY`` its mesh.
+    curves : sequence of (ndarray (n, 2), label, colour)
+        Drawn solid over the demonstrations (the first of each label named in the legend).
+    title : str, optional
+        Default: the method's name.
     grid_points : int
         Grid resolution per axis for the streamplot and the shading.
     margin : float
@@ -44,6 +62,7 @@ def plot_field(model, demos: Sequence[Demonstration], path, *, grid_points: int 
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
 
     demos = list(demos)
     if not demos or demos[0].n_dims != 2:
@@ -65,41 +84,19 @@ def plot_field(model, demos: Sequence[Demonstration], path, *, grid_points: int 
     fig = Figure(figsize=(6.4, 5.2))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    cert = (getattr(model, "fit_info_", None) or {}).get("certificate") or {}
-    field = getattr(model, "field_", None)
-    legend = []
-    if cert and field is not None and hasattr(field, "jacobian"):
-        from .polyfield import max_eigenvalue
-
-        metric = np.asarray(getattr(model, "metric_", np.eye(2)), float)
-        tube = cert.get("tube_empirical") or {}
-        rate = tube.get("rate", 0.5 * cert.get("tau", 0.0))
-        lam = max_eigenvalue(field, grid, metric, rate).reshape(GX.shape)
-        ax.contourf(GX, GY, (lam <= 0).astype(float), levels=[0.5, 1.5], colors=["#ffd8a8"],
-                    zorder=0)
-        legend.append(("#ffd8a8", f"contracting at rate {rate:.3g} (sampled)"))
-        radius = tube.get("radius") or 0.0
-        fitted = getattr(model, "paths_", None)
-        if radius > 0 and fitted:
-            from scipy.spatial import cKDTree
-
-            dist, _ = cKDTree(np.vstack([p.dense(256) for p in fitted])).query(grid)
-            ax.contourf(GX, GY, (dist.reshape(GX.shape) <= radius).astype(float),
-                        levels=[0.5, 1.5], colors=["#f08c00"], zorder=1)
-            legend.append(("#f08c00", f"empirical tube, radius {radius:.3g}"))
+    legend = list(layers(ax, GX, GY, grid) or []) if layers is not None else []
     speed = np.hypot(U, W)
     ax.streamplot(gx, gy, U, W, color=np.log1p(speed), cmap="Blues", density=1.2,
                   linewidth=0.8, arrowsize=0.8, zorder=2)
     for k, d in enumerate(demos):
         ax.plot(d.x[:, 0], d.x[:, 1], ":", color="k", lw=1.2, zorder=3,
                 label="demonstrations" if k == 0 else None)
-    for k, p in enumerate(getattr(model, "paths_", None) or []):
-        x = p.dense(64)
-        ax.plot(x[:, 0], x[:, 1], "-", color="#c92a2a", lw=1.4, zorder=4,
-                label="polynomial fit" if k == 0 else None)
+    named = set()
+    for x, label, colour in curves:
+        ax.plot(x[:, 0], x[:, 1], "-", color=colour, lw=1.4, zorder=4,
+                label=label if label not in named else None)
+        named.add(label)
     ax.plot([0], [0], "k*", ms=9, zorder=5)
-    from matplotlib.patches import Patch
-
     handles, labels = ax.get_legend_handles_labels()
     handles += [Patch(color=c) for c, _ in legend]
     labels += [text for _, text in legend]
@@ -107,22 +104,5 @@ def plot_field(model, demos: Sequence[Demonstration], path, *, grid_points: int 
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
-    name = getattr(model, "name", "") or type(model).__name__
-    verified = cert.get("verified")
-    ax.set_title(f"{name}" + ("" if verified is None else f" (certificate verified: {verified})"),
-                 fontsize=10)
+    ax.set_title(title or (getattr(model, "name", "") or type(model).__name__), fontsize=10)
     return save_png(fig, path, dpi=dpi)
-
-
-def save_png(fig, path, *, dpi: int = 110, tight: bool = True) -> Path:
-    """Write a matplotlib figure as PNG atomically (like every lfdbench output) and close it."""
-    import io
-
-    import matplotlib.pyplot as plt
-
-    from .records import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())

@@ -19,6 +19,7 @@ generator) from demonstrations. The contract follows scikit-learn estimators:
 
 from __future__ import annotations
 
+import abc
 import inspect
 import io
 import pickle
@@ -29,6 +30,7 @@ import numpy as np
 
 from .demos import Demonstration
 from .errors import ContractError, LfdBenchError
+from .params import validate_params
 
 MODEL_FORMAT = "lfdbench-model-1"
 
@@ -37,13 +39,22 @@ class NotFittedError(LfdBenchError, AttributeError):
     """``predict`` or ``rollout`` was called before ``fit``."""
 
 
-class Method:
+class Method(abc.ABC):
     """Base class of every method plugin.
 
     Class attributes
     ----------------
     name : str
         Registry name, e.g. ``"cvfp"`` (defaults to the module name).
+    display_name : str
+        How tables and figures name the method, e.g. ``"CVF-P"`` (default: ``name``).
+    order : int or None
+        Column order in tables (lower first; ``None``: after the ordered ones, by name).
+    param_constraints : dict
+        Parameter name -> constraint (:mod:`lfdbench.params`), one per
+        constructor parameter; checked by :meth:`validate_params` and by
+        ``lfdbench check-method``. The constructor's defaults are the only
+        place a default is written: configs are generated from them.
     version : str
         Version of the plugin's algorithm; recorded in every run record.
     time_indexed : bool
@@ -55,6 +66,9 @@ class Method:
     """
 
     name: ClassVar[str] = ""
+    display_name: ClassVar[str] = ""
+    order: ClassVar[int | None] = None
+    param_constraints: ClassVar[dict] = {}
     version: ClassVar[str] = "1"
     time_indexed: ClassVar[bool] = False
     reference: ClassVar[str] = ""
@@ -74,6 +88,23 @@ class Method:
             names.append(p.name)
         return names
 
+    @classmethod
+    def default_params(cls) -> dict[str, Any]:
+        """The constructor's defaults, by parameter name (the one source of defaults)."""
+        sig = inspect.signature(cls.__init__)
+        return {name: sig.parameters[name].default for name in cls._param_names()}
+
+    @classmethod
+    def label(cls) -> str:
+        """Display name for tables."""
+        return cls.display_name or cls.name or cls.__name__
+
+    def validate_params(self) -> "Method":
+        """Check every hyper-parameter against ``param_constraints``; raise ConfigError."""
+        validate_params("method", self.get_params(),
+                        type(self).param_constraints)
+        return self
+
     def get_params(self) -> dict[str, Any]:
         """Hyper-parameters as given to the constructor."""
         return {k: getattr(self, k) for k in self._param_names()}
@@ -91,6 +122,7 @@ class Method:
         return type(self)(**self.get_params())
 
     # -- learning ----------------------------------------------------------
+    @abc.abstractmethod
     def fit(self, demos: Sequence[Demonstration]) -> "Method":
         """Learn from demonstrations; return ``self``.
 
@@ -145,6 +177,21 @@ class Method:
     def skip(self, task) -> tuple[bool, str | None]:
         """Whether to skip ``task``, and why (benchopt's hook)."""
         return False, None
+
+    def write_figures(self, demos: Sequence[Demonstration], folder) -> list[Path]:
+        """Figures of the fitted model itself (e.g. a field plot) into ``folder``.
+
+        Called by the runner after the task's own figures, with the
+        demonstrations the model was fitted on; return the paths written.
+        The default draws ``field.png`` (:func:`lfdbench.plot_field`) for a
+        2-D state-feedback field, and nothing otherwise.
+        """
+        demos = list(demos)
+        if self.time_indexed or not demos or demos[0].n_dims != 2:
+            return []
+        from .figures import plot_field
+
+        return [plot_field(self, demos, Path(folder) / "field.png")]
 
     def choices(self) -> dict[str, Any]:
         """Choices the method's paper leaves open, as made by this plugin.

@@ -1,8 +1,8 @@
 """Trajectory metrics shared by every task and method.
 
 Each function takes sampled paths as arrays of shape ``(n_steps, n_dims)`` and
-returns a float in the paths' units. Definitions follow
-``shared/spec/lasa-protocol.md`` (the seed paper's Table 1) and, for the
+returns a float in the paths' units. Definitions follow the seed paper's
+Table 1 (each task's protocol document says how it applies them) and, for the
 extra metrics, their sources (cited per function).
 """
 

@@ -1,23 +1,30 @@
 """Plugin discovery.
 
-Built-in plugins are the modules of ``lfdbench.methods`` (repo folder
-``methods/``) and ``lfdbench.tasks`` (``tasks/``), one plugin class per module,
-found by convention. Third-party packages register theirs under the entry-point
-groups ``lfdbench.methods`` and ``lfdbench.tasks`` (``name = "pkg.mod:Class"``)
-and may ship Hydra configs under ``lfdbench.configs`` (``name = "pkg.conf"``,
-a package holding ``method/<name>.yaml`` and/or ``task/<name>.yaml``).
-Nothing is imported until a plugin is asked for.
+Built-in plugins live in ``lfdbench.methods`` (repo folder ``methods/``) and
+``lfdbench.tasks`` (``tasks/``): each module or package there whose name does
+not start with ``_`` is a plugin provider. Every public, concrete
+:class:`~lfdbench.Method` (or :class:`~lfdbench.Task`) subclass it defines with
+its own ``name`` registers under that name; a one-class module may leave
+``name`` out and is registered under the module's name. A package may so hold
+a family (``methods/polyfield/`` registers ``vfp`` and ``cvfp``).
+
+Third-party packages register theirs under the entry-point groups
+``lfdbench.methods`` and ``lfdbench.tasks`` (``name = "pkg.mod:Class"``) and
+are imported only when asked for. A provider that fails to import is listed
+with its reason (``lfdbench list``), never fatal to the others.
 """
 
 from __future__ import annotations
 
+import difflib
 import importlib
+import inspect
 import pkgutil
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import metadata
 
-from .errors import ConfigError, ContractError, UnknownPluginError
+from .errors import ContractError, UnknownPluginError
 from .method import Method
 from .task import Task
 
@@ -26,42 +33,79 @@ GROUPS = {"method": ("lfdbench.methods", Method), "task": ("lfdbench.tasks", Tas
 
 @dataclass(frozen=True)
 class PluginInfo:
+    """Where a plugin comes from, and its class once imported (or why it cannot be)."""
+
     kind: str  # "method" or "task"
     name: str
     target: str  # "module" or "module:Class"
     source: str  # "built-in" or "entry point (dist x.y)"
+    cls: type | None = None
+    error: str | None = None  # why the provider could not be imported
 
-    def load(self):
-        """Import the plugin and return its class."""
-        base = GROUPS[self.kind][1]
-        module_name, _, attr = self.target.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError as exc:
+    def load(self) -> type:
+        """The plugin's class (imports an entry point on first use)."""
+        if self.error is not None:
             raise ContractError(f"{self.kind} plugin {self.name!r} ({self.target}) cannot be "
-                                f"imported: {exc}") from exc
-        if attr:
-            cls = getattr(module, attr, None)
-            if not (isinstance(cls, type) and issubclass(cls, base)):
-                raise ContractError(f"{self.target} is not a lfdbench {base.__name__} subclass")
-            return cls
-        found = [obj for obj in vars(module).values()
-                 if isinstance(obj, type) and issubclass(obj, base) and obj is not base
-                 and obj.__module__ == module.__name__ and not obj.__name__.startswith("_")]
-        if len(found) != 1:
-            raise ContractError(f"built-in {self.kind} module {module_name} must define exactly one "
-                                f"{base.__name__} subclass, found {[c.__name__ for c in found]}")
-        return found[0]
+                                f"imported: {self.error}")
+        if self.cls is not None:
+            return self.cls
+        return _load_entry_point(self.kind, self.name, self.target)
+
+
+@lru_cache(maxsize=None)
+def _load_entry_point(kind: str, name: str, target: str) -> type:
+    base = GROUPS[kind][1]
+    module_name, _, attr = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # an ImportError, or anything a broken module raises
+        raise ContractError(f"{kind} plugin {name!r} ({target}) cannot be imported: "
+                            f"{type(exc).__name__}: {exc}") from exc
+    cls = getattr(module, attr, None) if attr else None
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise ContractError(f"{target} is not a lfdbench {base.__name__} subclass")
+    if not getattr(cls, "name", ""):
+        cls.name = name
+    return cls
+
+
+def _provided_classes(module, base) -> list[type]:
+    """The plugin classes a built-in provider module or package defines."""
+    own = [obj for obj in vars(module).values()
+           if isinstance(obj, type) and issubclass(obj, base) and obj is not base
+           and obj.__module__.startswith(module.__name__) and not obj.__name__.startswith("_")
+           and not inspect.isabstract(obj)]
+    named = [c for c in own if "name" in vars(c) and vars(c)["name"]]
+    if named:
+        return named
+    if len(own) == 1:
+        own[0].name = module.__name__.rsplit(".", 1)[-1]
+        return own
+    raise ContractError(f"built-in provider {module.__name__} must define one {base.__name__} "
+                        f"subclass, or give each its own `name`; found {[c.__name__ for c in own]}")
 
 
 @lru_cache(maxsize=None)
 def _plugins(kind: str) -> dict[str, PluginInfo]:
-    group, _ = GROUPS[kind]
+    group, base = GROUPS[kind]
     package = importlib.import_module(group)
     found: dict[str, PluginInfo] = {}
     for mod in pkgutil.iter_modules(package.__path__):
-        if not mod.name.startswith("_"):
-            found[mod.name] = PluginInfo(kind, mod.name, f"{group}.{mod.name}", "built-in")
+        if mod.name.startswith("_"):
+            continue
+        module_name = f"{group}.{mod.name}"
+        try:
+            classes = _provided_classes(importlib.import_module(module_name), base)
+        except Exception as exc:
+            found[mod.name] = PluginInfo(kind, mod.name, module_name, "built-in",
+                                         error=f"{type(exc).__name__}: {exc}")
+            continue
+        for cls in classes:
+            if cls.name in found:
+                raise ContractError(f"{kind} {cls.name!r} is defined by {module_name} and "
+                                    f"{found[cls.name].target}")
+            found[cls.name] = PluginInfo(kind, cls.name, f"{module_name}:{cls.__name__}",
+                                         "built-in", cls=cls)
     for ep in metadata.entry_points(group=group):
         dist = ep.dist.name + " " + ep.dist.version if ep.dist else "unknown distribution"
         if ep.name in found:
@@ -70,74 +114,70 @@ def _plugins(kind: str) -> dict[str, PluginInfo]:
     return dict(sorted(found.items()))
 
 
+def clear_caches():
+    """Forget discovered plugins (after installing or removing one in this process)."""
+    _plugins.cache_clear()
+    _load_entry_point.cache_clear()
+    importlib.invalidate_caches()
+
+
 def available(kind: str) -> dict[str, PluginInfo]:
-    """All registered plugins of ``kind`` ("method" or "task"), by name."""
+    """All registered plugins of ``kind`` ("method" or "task"), by name, broken ones included."""
     return _plugins(kind)
+
+
+def loadable(kind: str) -> dict[str, type]:
+    """The classes of every plugin of ``kind`` that imports, by name."""
+    out = {}
+    for name, info in _plugins(kind).items():
+        try:
+            out[name] = info.load()
+        except ContractError:
+            continue
+    return out
+
+
+def did_you_mean(word: str, choices) -> str:
+    """``"; did you mean 'Angle'?"`` or ``""``."""
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def plugin_info(kind: str, name: str) -> PluginInfo:
     plugins = _plugins(kind)
     if name not in plugins:
-        raise UnknownPluginError(f"unknown {kind} {name!r}; registered: {', '.join(plugins) or 'none'}")
+        raise UnknownPluginError(f"unknown {kind} {name!r}{did_you_mean(name, plugins)} "
+                                 f"(registered: {', '.join(plugins) or 'none'})")
     return plugins[name]
 
 
 def get_class(kind: str, name: str):
-    cls = plugin_info(kind, name).load()
-    if not getattr(cls, "name", ""):
-        cls.name = name
-    return cls
+    return plugin_info(kind, name).load()
 
 
 def make(kind: str, name: str, params: dict | None = None):
-    """Instantiate plugin ``name`` with keyword parameters from a config."""
+    """Instantiate plugin ``name`` with keyword parameters from a config, checked.
+
+    Raises
+    ------
+    UnknownPluginError
+        For an unknown plugin or parameter name.
+    ConfigError
+        For a value that breaks the plugin's ``param_constraints``.
+    """
     cls = get_class(kind, name)
     params = dict(params or {})
+    valid = cls._param_names()
+    unknown = sorted(set(params) - set(valid))
+    if unknown:
+        hint = did_you_mean(unknown[0], valid)
+        raise UnknownPluginError(f"{kind} {name!r} has no parameter(s) {unknown}{hint}; "
+                                 f"it takes {sorted(valid)}")
     try:
-        valid = set(cls._param_names()) if kind == "method" else None
-    except ContractError:
-        raise
-    if valid is not None:
-        unknown = sorted(set(params) - valid)
-        if unknown:
-            raise UnknownPluginError(
-                f"method {name!r} has no parameter(s) {unknown}; it takes {sorted(valid)}")
-    check_param_types(cls, params, prefix=kind)
-    try:
-        return cls(**params)
+        obj = cls(**params)
     except TypeError as exc:
         raise UnknownPluginError(f"{kind} {name!r}: {exc}") from None
-
-
-def check_param_types(cls, params: dict, prefix: str):
-    """Reject values whose type contradicts the constructor default's.
-
-    A default of ``5`` means an integer is expected, ``1.0`` a number,
-    ``True`` a boolean, ``"mse"`` a string; ``None`` defaults accept anything.
-    """
-    import inspect
-
-    sig = inspect.signature(cls.__init__)
-    for key, value in params.items():
-        p = sig.parameters.get(key)
-        if p is None or p.default is inspect.Parameter.empty or p.default is None or value is None:
-            continue
-        default = p.default
-        if isinstance(default, bool):
-            ok, want = isinstance(value, bool), "a boolean"
-        elif isinstance(default, int):
-            ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
-        elif isinstance(default, float):
-            ok, want = isinstance(value, (int, float)) and not isinstance(value, bool), "a number"
-        elif isinstance(default, str):
-            ok, want = isinstance(value, str), "a string"
-        elif isinstance(default, (list, tuple)):
-            ok, want = isinstance(value, (list, tuple)), "a list"
-        else:
-            continue
-        if not ok:
-            raise ConfigError(f"{prefix}.{key} must be {want} (default {default!r}), "
-                              f"got {value!r} of type {type(value).__name__}")
+    return obj.validate_params()
 
 
 def config_packages() -> list[str]:

@@ -5,11 +5,15 @@
 - ``runs.csv``: one row per run (an observation), its settings, status and
   every metric as columns;
 - ``table1_<task>.md`` / ``.tex`` / ``.csv`` per task id: the seed paper's
-  Table 1 layout, metrics as rows and methods as columns, with the paper's own
-  numbers beside ours when the task is LASA Angle.
+  Table 1 layout, metrics as rows and methods as columns, with a published
+  reference table beside ours where the task declares one.
 
-Failed and skipped runs stay in every table, marked with their reason. A
-corrupt record is listed, never silently dropped.
+Everything printed comes from the records: the methods' display names and
+column order, the tasks' metric units, scales and directions, and the
+reference tables are what the plugins described about themselves when the run
+was made (``method.display_name``, ``task.metrics``, ``task.reference``). The
+report names no plugin. Failed and skipped runs stay in every table, marked
+with their reason. A corrupt record is listed, never silently dropped.
 """
 
 from __future__ import annotations
@@ -17,22 +21,12 @@ from __future__ import annotations
 import csv
 import io
 import math
-from importlib import resources
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
-import numpy as np
-
 from .records import CorruptRecordError, atomic_write_text, read_run_record
-
-#: display names in the paper's column order
-DISPLAY = {"dmp": "DMP", "seds": "SEDS", "clfdm": "CLFDM", "cvfp": "CVF-P", "vfp": "VF-P"}
-PAPER_ORDER = ["dmp", "seds", "clfdm", "cvfp", "vfp"]
-PAPER_TASK_IDS = {"lasa/Angle-v1"}
-#: the paper prints GridDTWD in units of 1e4
-SCALED = {"GridDTWD": 1e4}
-SECONDS = {"TrainingTime", "IntegrationSpeed", "DurationToGoal", "GridDuration"}
 
 
 def collect_records(folder) -> tuple[list[dict], list[str]]:
@@ -49,11 +43,51 @@ def collect_records(folder) -> tuple[list[dict], list[str]]:
     return records, problems
 
 
-def paper_table1() -> pd.DataFrame:
-    """The paper's Table 1 (Angle), indexed by metric, columns DMP, SEDS, CLFDM, CVF-P."""
-    text = resources.files("lfdbench.data").joinpath("paper_table1_angle.csv").read_text()
-    df = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False).set_index("metric")
-    return df.rename(index={"GridDTWD_x1e4": "GridDTWD"})
+# -- what the plugins said about themselves -------------------------------------------------
+def method_label(rec: dict) -> str:
+    return rec["method"].get("display_name") or str(rec["method"].get("name"))
+
+
+def metric_specs(recs: list[dict]) -> dict[str, dict]:
+    """Metric name -> its recorded spec (unit, scale, direction, display, headline, digits)."""
+    specs: dict[str, dict] = {}
+    for rec in recs:
+        for spec in (rec.get("task") or {}).get("metrics") or []:
+            if isinstance(spec, dict) and spec.get("name") and spec["name"] not in specs:
+                specs[spec["name"]] = spec
+    return specs
+
+
+def _spec(specs: dict, metric: str) -> dict:
+    return specs.get(metric) or {"name": metric}
+
+
+def _scale(spec: dict) -> float:
+    try:
+        scale = float(spec.get("scale") or 1.0)
+    except (TypeError, ValueError):
+        return 1.0
+    return scale if scale > 0 and math.isfinite(scale) else 1.0
+
+
+def row_label(metric: str, spec: dict) -> str:
+    """``"GridDTWD (×1e4 mm)"``, ``"DurationToGoal (s)"``: the metric with its display units."""
+    scale = _scale(spec)
+    unit = spec.get("unit") or ""
+    power = math.log10(scale)
+    scale_text = f"×1e{int(round(power))}" if abs(power - round(power)) < 1e-12 else f"×{scale:g}"
+    parts = ([scale_text] if scale != 1.0 else []) + ([unit] if unit else [])
+    name = spec.get("display") or metric
+    return name + (f" ({' '.join(parts)})" if parts else "")
+
+
+def reference_of(recs: list[dict]) -> dict | None:
+    """The published reference table the runs' task declared, if any."""
+    for rec in recs:
+        ref = (rec.get("task") or {}).get("reference")
+        if isinstance(ref, dict) and isinstance(ref.get("columns"), dict):
+            return ref
+    return None
 
 
 def runs_table(records: list[dict]) -> pd.DataFrame:
@@ -90,7 +124,13 @@ def _certificate_flag(rec) -> str:
     return "n/a"
 
 
-def format_value(metric: str, value) -> str:
+def format_value(metric: str, value, spec: dict | None = None) -> str:
+    """A metric's table cell: divided by its scale, with its declared digits.
+
+    Counts (integers) and strings ("7/7") print as they are; above 1000 three
+    significant digits.
+    """
+    spec = spec or {}
     if value is None:
         return "—"
     if isinstance(value, str):
@@ -99,20 +139,22 @@ def format_value(metric: str, value) -> str:
         return value
     if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
         return str(value)  # counts
-    v = float(value) / SCALED.get(metric, 1.0)
+    v = float(value) / _scale(spec)
     if math.isnan(v):
         return "—"
     if math.isinf(v):
         return "∞"
-    if metric in ("TrainingTime", "IntegrationSpeed"):
+    digits = str(spec.get("digits") or ".2f")
+    if digits.endswith("f") and abs(v) >= 1000:
         return f"{v:.3g}"
-    if abs(v) >= 1000:
-        return f"{v:.3g}"
-    return f"{v:.2f}"
+    try:
+        return format(v, digits)
+    except ValueError:
+        return f"{v:.2f}"
 
 
 def _column_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
-    """Method name, plus the parameters that differ between runs of one method.
+    """Method display name, plus the parameters that differ between runs of one method.
 
     Runs of one method with the same settings (e.g. one per LASA shape) share a label
     unless ``id_fallback``, which tells them apart by job id (one table, one task).
@@ -122,9 +164,8 @@ def _column_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
     for rec in recs:
         by_method.setdefault(rec["method"]["name"], []).append(rec)
     for rec in recs:
-        name = rec["method"]["name"]
-        label = DISPLAY.get(name, name)
-        group = by_method[name]
+        label = method_label(rec)
+        group = by_method[rec["method"]["name"]]
         if len(group) > 1:
             keys = sorted({k for r in group for k in (r["method"].get("params") or {})})
             differ = [k for k in keys
@@ -139,73 +180,99 @@ def _column_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
     return labels
 
 
+def _order(rec) -> float:
+    order = rec["method"].get("order")
+    return float(order) if isinstance(order, (int, float)) and not isinstance(order, bool) \
+        else math.inf
+
+
 def _sort_key(rec):
-    name = rec["method"]["name"]
-    order = PAPER_ORDER.index(name) if name in PAPER_ORDER else len(PAPER_ORDER)
-    return (order, name, _params_str(rec["method"].get("params")), rec.get("seed") or 0)
+    name = str(rec["method"]["name"])
+    return (_order(rec), name, _params_str(rec["method"].get("params")), rec.get("seed") or 0)
+
+
+def _matches(params: dict, settings: dict) -> bool:
+    """The run's parameters include every published setting (numbers compared as numbers)."""
+    for key, want in (settings or {}).items():
+        have = (params or {}).get(key)
+        if isinstance(want, (int, float)) and isinstance(have, (int, float)) \
+                and not isinstance(want, bool) and not isinstance(have, bool):
+            if float(want) != float(have):
+                return False
+        elif have != want:
+            return False
+    return True
 
 
 def table1(records: list[dict], metric_names: list[str] | None = None,
-           with_paper: bool | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+           with_reference: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The Table 1 layout for one task's runs.
+
+    Where the task declared a reference table (recorded with the runs), its
+    column for a method stands beside the run of that method whose parameters
+    are the published settings (the first such run), with the difference; a
+    published method with no such run gets its column at the end.
 
     Returns
     -------
     formatted : DataFrame of str
-        Metrics (and Status, Certificate) as rows, methods as columns; the
-        paper's values in a ``"<method> (paper)"`` column beside each of ours.
+        Metrics (and Status, Certificate) as rows, methods as columns.
     raw : DataFrame
-        The same cells as numbers or strings, unformatted (GridDTWD in mm).
+        The same cells as numbers or strings, unformatted (recorded units).
     """
     recs = sorted(records, key=_sort_key)
-    task_ids = {r["task"].get("id") for r in recs}
+    specs = metric_specs(recs)
     if metric_names is None:
-        metric_names = []
-        for r in recs:
-            for k in (r.get("metrics") or {}):
-                if k not in metric_names:
-                    metric_names.append(k)
-    if with_paper is None:
-        with_paper = bool(task_ids & PAPER_TASK_IDS) and len(task_ids) == 1
-    paper = paper_table1() if with_paper else None
+        metric_names = _task_metric_names(recs)
+    ref = reference_of(recs) if with_reference else None
+    ref_cols = (ref or {}).get("columns") or {}
+    ref_settings = (ref or {}).get("settings") or {}
+    ref_label = (ref or {}).get("label") or "paper"
     labels = _column_labels(recs)
     formatted, raw = {}, {}
     rows = list(metric_names) + ["Status", "CertificateVerified"]
-    paper_done = set()
+    placed = set()
+
+    def ref_column(name):
+        col = ref_cols[name] or {}
+        return [str(col.get(m, "") or "—") for m in metric_names] + [ref_label, ""]
+
     for label, rec in zip(labels, recs):
         fcol, rcol = [], []
         failed = rec["status"] != "ok"
         for m in metric_names:
             value = (rec.get("metrics") or {}).get(m)
             rcol.append(value)
-            fcol.append(f"{rec['status']}" if failed and value is None else format_value(m, value))
+            fcol.append(f"{rec['status']}" if failed and value is None
+                        else format_value(m, value, _spec(specs, m)))
         status = rec["status"] if not failed else f"{rec['status']}: {rec.get('failure_kind')}"
         fcol += [status, _certificate_flag(rec)]
         rcol += [status, _certificate_flag(rec)]
         formatted[label], raw[label] = fcol, rcol
-        pname = DISPLAY.get(rec["method"]["name"])
-        if paper is not None and pname in paper.columns and pname not in paper_done:
-            paper_done.add(pname)
-            pcol = [paper[pname].get(m, "") or "—" for m in metric_names] + ["paper", ""]
-            formatted[f"{pname} (paper)"] = pcol
-            raw[f"{pname} (paper)"] = pcol
-            diffs = [relative_difference(m, (rec.get("metrics") or {}).get(m), paper[pname].get(m, ""))
+        name = rec["method"]["name"]
+        if name in ref_cols and name not in placed and \
+                _matches(rec["method"].get("params"), ref_settings.get(name) or {}):
+            placed.add(name)
+            head = f"{method_label(rec)} ({ref_label})"
+            formatted[head] = raw[head] = ref_column(name)
+            diffs = [relative_difference(m, (rec.get("metrics") or {}).get(m),
+                                         (ref_cols[name] or {}).get(m, ""), _spec(specs, m))
                      for m in metric_names]
-            formatted[f"{pname} Δ"] = [_format_diff(d) for d in diffs] + ["", ""]
-            raw[f"{pname} Δ"] = diffs + [None, None]
-    if paper is not None:  # paper methods we did not run still get their column
-        for pname in paper.columns:
-            if pname not in paper_done:
-                formatted[f"{pname} (paper)"] = raw[f"{pname} (paper)"] = (
-                    [paper[pname].get(m, "") or "—" for m in metric_names] + ["paper", ""])
-    index = [m + (" (×1e4)" if m in SCALED else "") + (" (s)" if m in SECONDS else "")
-             for m in metric_names] + ["Status", "CertificateVerified"]
+            formatted[f"{method_label(rec)} Δ"] = [_format_diff(d) for d in diffs] + ["", ""]
+            raw[f"{method_label(rec)} Δ"] = diffs + [None, None]
+    display = {**((ref or {}).get("names") or {}),
+               **{r["method"]["name"]: method_label(r) for r in recs}}
+    for name in ref_cols:  # published methods without a run at the published settings
+        if name not in placed:
+            head = f"{display.get(name, name)} ({ref_label})"
+            formatted[head] = raw[head] = ref_column(name)
+    index = [row_label(m, _spec(specs, m)) for m in metric_names] + ["Status", "CertificateVerified"]
     return (pd.DataFrame(formatted, index=index).rename_axis("metric"),
             pd.DataFrame(raw, index=rows).rename_axis("metric"))
 
 
 def _as_number(metric: str, value) -> float | None:
-    """A cell as a number in the paper's display units (counts "k/n" -> k)."""
+    """A cell as a number (counts "k/n" -> k)."""
     if value is None or value == "" or value == "—":
         return None
     if isinstance(value, str):
@@ -223,14 +290,15 @@ def _as_number(metric: str, value) -> float | None:
     return float(value)
 
 
-def relative_difference(metric: str, ours, paper_cell) -> float | None:
-    """(ours - paper) / |paper| in percent, both in the paper's display units."""
+def relative_difference(metric: str, ours, published, spec: dict | None = None) -> float | None:
+    """(ours - published) / |published| in percent, ours divided by the metric's scale
+    (published cells are in display units)."""
     a = _as_number(metric, ours)
-    b = _as_number(metric, paper_cell)
+    b = _as_number(metric, published)
     if a is None or b is None:
         return None
     if not isinstance(ours, str):
-        a = a / SCALED.get(metric, 1.0)
+        a = a / _scale(spec or {})
     if b == 0:
         return 0.0 if a == 0 else math.inf
     return 100.0 * (a - b) / abs(b)
@@ -304,13 +372,16 @@ def write_report(folder, out_dir=None) -> list[Path]:
         metric_names = _task_metric_names(recs)
         formatted, raw = table1(recs, metric_names)
         n_failed = sum(r["status"] == "failed" for r in recs)
+        note = next((r["task"].get("table_note") for r in recs if r["task"].get("table_note")), "")
+        ref = reference_of(recs)
         header = (f"# Table 1 layout: {task_id}\n\n"
                   f"Generated by `lfdbench report` from {len(recs)} run record(s) under "
                   f"`{folder.name}/` ({n_failed} failed). Do not edit by hand.\n"
-                  "Metric definitions: `shared/spec/lasa-protocol.md` (protocol v1); distances in "
-                  "mm, times in s; GridDTWD in units of 1e4 as the paper prints it. A cell saying "
-                  "`failed` belongs to a run that failed; its reason is in the Status row and in "
-                  "`runs.csv`.\n\n")
+                  + (f"{note} " if note else "")
+                  + "Each row's units are in its label (×k: the cell is the value divided by k). "
+                  + (f"Published numbers: {ref['source']}. " if ref else "")
+                  + "A cell saying `failed` belongs to a run that failed; its reason is in the "
+                  "Status row and in `runs.csv`.\n\n")
         if problems:
             header += "Corrupt records skipped:\n" + "".join(f"- {p}\n" for p in problems) + "\n"
         notes = _notes(recs) + _explanations(raw, folder / "explanations.yaml")
@@ -334,13 +405,8 @@ def write_variant_tables(family: str, recs: list[dict], out_dir: Path, folder: P
     """``variants_<family>.md``: each headline metric as a variant-by-method table (e.g. the
     successes per pick-and-place condition and method, or an error per LASA shape), and links
     to each run's figures in ``folder`` (relative to it, where the page normally sits)."""
-    from . import registry
-
-    try:
-        headline = list(registry.get_class("task", family).headline_metrics)
-    except Exception:
-        headline = []
-    headline = headline or _task_metric_names(recs)[:4]
+    specs = metric_specs(recs)
+    headline = [m for m, sp in specs.items() if sp.get("headline")] or _task_metric_names(recs)[:4]
     labels = _column_labels(recs, id_fallback=False)
     methods = list(dict.fromkeys(labels[i] for i in sorted(range(len(recs)),
                                                           key=lambda i: _sort_key(recs[i]))))
@@ -355,10 +421,10 @@ def write_variant_tables(family: str, recs: list[dict], out_dir: Path, folder: P
             if rec["status"] != "ok":
                 grid.loc[row, label] = rec["status"]
             else:
-                grid.loc[row, label] = format_value(metric, (rec.get("metrics") or {}).get(metric))
+                grid.loc[row, label] = format_value(metric, (rec.get("metrics") or {}).get(metric),
+                                                    _spec(specs, metric))
         grid.index.name = "variant"
-        unit = " (×1e4)" if metric in SCALED else ""
-        parts.append(f"\n## {metric}{unit}\n\n" + to_markdown(grid))
+        parts.append(f"\n## {row_label(metric, _spec(specs, metric))}\n\n" + to_markdown(grid))
     figures = pd.DataFrame("", index=[v.split("/")[-1] for v in variants], columns=methods)
     for rec, label in zip(recs, labels):
         pngs = sorted((folder / rec["job_id"]).glob("*.png"))
@@ -383,15 +449,13 @@ def family_table(recs: list[dict]) -> pd.DataFrame:
 
 def write_family_summary(family: str, recs: list[dict], out_dir: Path) -> list[Path]:
     """Across the variants of one task (e.g. the 30 LASA shapes): per method and metric the
-    mean and spread, the mean rank, and the failure counts; plus a GridDTWD figure."""
-    from . import registry
-
+    mean and spread, the mean rank, and the failure counts; plus a bar figure per variant of
+    each metric the task marks ``plot``."""
     df = family_table(recs)
+    specs = metric_specs(recs)
     metric_names = [m for m in _task_metric_names(recs) if m in df.columns]
-    try:
-        lower = registry.get_class("task", family).lower_is_better
-    except Exception:
-        lower = frozenset(metric_names)
+    # ranks need a direction; a metric without one ("none", or no spec) ranks lower-first
+    lower = {m for m in metric_names if _spec(specs, m).get("direction", "lower") != "higher"}
     # ranks per variant and metric (1 = best); failed runs rank last
     ranks = {}
     for m in metric_names:
@@ -416,33 +480,37 @@ def write_family_summary(family: str, recs: list[dict], out_dir: Path) -> list[P
             rank = float(rank_df.loc[g.index, m].mean())
             row.update({f"{m}_mean": mean, f"{m}_std": std, f"{m}_median": med,
                         f"{m}_n": int(len(vals)), f"{m}_rank": rank})
-            cell = "—" if mean is None else (f"{format_value(m, mean)} ± {format_value(m, std)}"
+            cell = "—" if mean is None else (f"{format_value(m, mean, _spec(specs, m))} ± "
+                                              f"{format_value(m, std, _spec(specs, m))}"
                                               f" (r {rank:.1f})")
             if len(vals) < n:
                 cell += f" [{n - len(vals)} n/a]"
             frow[m] = cell
         summary_rows.append(row)
         fmt_rows.append(frow)
-    order = sorted(range(len(fmt_rows)), key=lambda i: (PAPER_ORDER + [fmt_rows[i]["method"]]).index(
-        next((k for k, v in DISPLAY.items() if v == fmt_rows[i]["method"]), fmt_rows[i]["method"]))
-        if fmt_rows[i]["method"] in DISPLAY.values() else 99)
+    rank_of = {label: _order(rec) for rec, label in zip(recs, _column_labels(recs, id_fallback=False))}
+    order = sorted(range(len(fmt_rows)), key=lambda i: rank_of.get(fmt_rows[i]["method"], math.inf))
     fmt = pd.DataFrame([fmt_rows[i] for i in order]).set_index("method").T
+    fmt = fmt.rename(index={m: row_label(m, _spec(specs, m)) for m in metric_names})
     fmt.index.name = "metric"
     raw = pd.DataFrame([summary_rows[i] for i in order])
     n_variants = df.task_id.nunique()
     text = (f"# {family}: summary over {n_variants} variants\n\n"
             f"Generated by `lfdbench report` from {len(recs)} run records. Do not edit by hand.\n"
             "Each cell: mean ± standard deviation over the variants where the metric is defined "
-            "(GridDTWD in units of 1e4), then `r` the mean rank of the method per variant (1 = best; "
+            "(in the units of its row), then `r` the mean rank of the method per variant (1 = best; "
             "a failed run ranks last; ties share the mean rank). `[k n/a]`: k runs without a "
             "finite value (failed, diverged or never reached the goal).\n\n")
     written = [atomic_write_text(out_dir / f"summary_{family}.md", text + to_markdown(fmt)),
                atomic_write_text(out_dir / f"summary_{family}.csv", _csv_text(raw.set_index("method")))]
-    per_variant = df.pivot_table(index="task_id", columns="method", values="GridDTWD",
-                                 aggfunc="mean") if "GridDTWD" in df.columns else None
-    if per_variant is not None and len(per_variant):
-        written.append(_bar_figure(per_variant / SCALED["GridDTWD"], out_dir / f"griddtwd_{family}.png",
-                                   "GridDTWD (×1e4) per variant and method"))
+    for m in metric_names:  # the metrics the task asked to see drawn per variant
+        if not _spec(specs, m).get("plot"):
+            continue
+        per_variant = df.pivot_table(index="task_id", columns="method", values=m, aggfunc="mean")
+        if len(per_variant):
+            written.append(_bar_figure(per_variant / _scale(_spec(specs, m)),
+                                       out_dir / f"{m.lower()}_{family}.png",
+                                       f"{row_label(m, _spec(specs, m))} per variant and method"))
     return written
 
 
@@ -474,13 +542,8 @@ def _bar_figure(table: pd.DataFrame, path: Path, title: str) -> Path:
 
 
 def _task_metric_names(recs: list[dict]) -> list[str]:
-    from . import registry
-
-    name = recs[0]["task"].get("name")
-    try:
-        names = list(registry.get_class("task", name).metric_names)
-    except Exception:
-        names = []
+    """The task's declared metrics in its order, then any others the records hold."""
+    names = list(metric_specs(recs))
     for r in recs:
         for k in (r.get("metrics") or {}):
             if k not in names:
@@ -491,7 +554,7 @@ def _task_metric_names(recs: list[dict]) -> list[str]:
 def _notes(recs: list[dict]) -> str:
     lines = []
     for rec in sorted(recs, key=_sort_key):
-        label = DISPLAY.get(rec["method"]["name"], rec["method"]["name"])
+        label = method_label(rec)
         if rec["status"] != "ok":
             lines.append(f"- {label} `{rec['job_id']}`: **{rec['status']}** "
                          f"({rec.get('failure_kind')}): {rec.get('error')}")
@@ -594,8 +657,9 @@ def write_index(results_dir) -> Path:
 def format_single_run(rec: dict, job_dir) -> str:
     """A short text summary of one run for the terminal."""
     lines = [f"run record: {Path(job_dir) / 'run.json'}"]
+    specs = metric_specs([rec])
     for k, v in (rec.get("metrics") or {}).items():
-        lines.append(f"  {k:<26} {format_value(k, v)}" + (" (×1e4)" if k in SCALED else ""))
+        lines.append(f"  {row_label(k, _spec(specs, k)):<32} {format_value(k, v, _spec(specs, k))}")
     if rec.get("certificate"):
         lines.append(f"  {'CertificateVerified':<26} {_certificate_flag(rec)}")
     return "\n".join(lines)

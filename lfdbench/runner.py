@@ -18,13 +18,14 @@ import signal
 import sys
 import time
 import traceback
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from . import registry
-from .errors import ConfigError, FitFailed, LfdBenchError
+from .errors import ConfigError, FitFailed, InvalidDemonstrationError, LfdBenchError, OutputError
 from .integrate import IntegratorSettings
 from .records import (RUN_SCHEMA, CorruptRecordError, atomic_write_json, atomic_write_npz,
                       environment_info, now_iso, read_run_record, to_jsonable)
@@ -35,39 +36,6 @@ EXECUTION_KEYS = ("force", "retry_failed", "timeout_s", "name", "output_root", "
 IDENTITY_KEYS = ("method", "task", "seed", "integrator")
 
 
-def job_identity(job_cfg: dict) -> dict:
-    """The part of a job's config that determines its result."""
-    return {k: job_cfg.get(k) for k in IDENTITY_KEYS}
-
-
-def job_hash(job_cfg: dict) -> str:
-    blob = json.dumps(to_jsonable(job_identity(job_cfg)), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()[:10]
-
-
-def job_id(job_cfg: dict) -> str:
-    """Deterministic folder name: ``<method>__<task id>__<hash of the identity>``.
-
-    The same settings give the same id whatever the order of a sweep's grid.
-    """
-    method = str((job_cfg.get("method") or {}).get("name", "unknown"))
-    task_id = _task_id(job_cfg)
-    # an invalid task still gets a folder, where its failure is recorded
-    task_slug = task_id.replace("/", "_") if task_id else \
-        str((job_cfg.get("task") or {}).get("name", "unknown"))
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in f"{method}__{task_slug}")
-    return f"{safe}__{job_hash(job_cfg)}"
-
-
-def _task_id(job_cfg: dict) -> str | None:
-    """The task's versioned id (``lasa/Angle-v1``), or None if the task config is invalid."""
-    task_cfg = dict(job_cfg.get("task") or {})
-    try:
-        return registry.make("task", task_cfg.pop("name"), task_cfg).task_id
-    except Exception:
-        return None
-
-
 def split_plugin_cfg(node: dict | None, kind: str) -> tuple[str, dict]:
     node = dict(node or {})
     if "name" not in node:
@@ -76,6 +44,88 @@ def split_plugin_cfg(node: dict | None, kind: str) -> tuple[str, dict]:
     if not isinstance(name, str):
         raise ConfigError(f"{kind}.name must be a string, got {name!r}")
     return name, node
+
+
+def _with_defaults(kind: str, node) -> dict:
+    """A plugin's config node with every constructor default filled in.
+
+    Configs generated from the signature already hold them all; a partial dict
+    from the Python API gets the same identity (and folder) as the full one.
+    """
+    node = dict(node or {})
+    try:
+        cls = registry.get_class(kind, node.get("name"))
+    except (LfdBenchError, TypeError):
+        return node  # an unknown plugin: its failure is recorded by the job
+    from .configs import yaml_value
+
+    return {"name": node["name"], **{k: yaml_value(v, kind) for k, v in cls.default_params().items()
+                                     if k not in node}, **{k: v for k, v in node.items() if k != "name"}}
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """One job, described once: its config, identity, hash, task id and folder name.
+
+    Build it with :meth:`from_config`; ``task_id`` is None when the task config is
+    invalid (the job still gets a folder, where its failure is recorded).
+    """
+
+    cfg: dict
+    hash: str
+    task_id: str | None
+    id: str
+
+    @classmethod
+    def from_config(cls, job_cfg: dict) -> "JobSpec":
+        cfg = dict(job_cfg)
+        for kind in ("method", "task"):
+            if isinstance(cfg.get(kind), dict):
+                cfg[kind] = _with_defaults(kind, cfg[kind])
+        identity = {k: cfg.get(k) for k in IDENTITY_KEYS}
+        blob = json.dumps(to_jsonable(identity), sort_keys=True, separators=(",", ":"))
+        digest = hashlib.sha256(blob.encode()).hexdigest()[:10]
+        task_id = _task_id(cfg)
+        method = str((cfg.get("method") or {}).get("name", "unknown"))
+        task_slug = task_id.replace("/", "_") if task_id else \
+            str((cfg.get("task") or {}).get("name", "unknown"))
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in f"{method}__{task_slug}")
+        return cls(cfg=cfg, hash=digest, task_id=task_id, id=f"{safe}__{digest}")
+
+    @property
+    def method_name(self):
+        return (self.cfg.get("method") or {}).get("name")
+
+    @property
+    def task_name(self):
+        return (self.cfg.get("task") or {}).get("name")
+
+
+def job_identity(job_cfg: dict) -> dict:
+    """The part of a job's config that determines its result."""
+    spec = JobSpec.from_config(job_cfg)
+    return {k: spec.cfg.get(k) for k in IDENTITY_KEYS}
+
+
+def job_hash(job_cfg: dict) -> str:
+    return JobSpec.from_config(job_cfg).hash
+
+
+def job_id(job_cfg: dict) -> str:
+    """Deterministic folder name: ``<method>__<task id>__<hash of the identity>``.
+
+    The same settings give the same id whatever the order of a sweep's grid.
+    """
+    return JobSpec.from_config(job_cfg).id
+
+
+def _task_id(job_cfg: dict) -> str | None:
+    """The task's versioned id (``lasa/Angle-v2``), or None if the task config is invalid."""
+    try:
+        name, params = split_plugin_cfg(job_cfg.get("task"), "task")
+        return registry.make("task", name, params).task_id
+    except Exception:
+        return None
 
 
 def finished_record(job_dir: Path) -> dict | None:
@@ -114,6 +164,12 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
     job_dir : path
         The job's folder (created if needed).
 
+    Returns
+    -------
+    dict
+        The run record as written to ``run.json`` (``exit_code`` says what a
+        single run of it exits with); a reused record has ``_reused`` set.
+
     Raises
     ------
     ConfigError
@@ -122,10 +178,13 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
     """
     job_dir = Path(job_dir)
     check_execution_keys(job_cfg)
+    spec = JobSpec.from_config(job_cfg)
     existing = finished_record(job_dir)
     if existing is not None and not job_cfg.get("force", False):
         rerun_failed = job_cfg.get("retry_failed", False) and existing["status"] == "failed"
-        if existing.get("job_hash") == job_hash(job_cfg) and not rerun_failed:
+        same_job = existing.get("job_hash") == spec.hash and \
+            (existing.get("task") or {}).get("id") == spec.task_id
+        if same_job and not rerun_failed:
             existing["_reused"] = True
             return existing
     job_dir.mkdir(parents=True, exist_ok=True)
@@ -136,15 +195,15 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
     timeout = float(job_cfg.get("timeout_s") or 0)
     started = time.time()
     if timeout <= 0:
-        return execute_job(job_cfg, job_dir, on_stage=on_stage)
+        return execute_job(spec, job_dir, on_stage=on_stage)
 
     ctx = mp.get_context("fork")
-    proc = ctx.Process(target=_child, args=(job_cfg, str(job_dir), os.getpid()), daemon=False)
+    proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid()), daemon=False)
     proc.start()
     proc.join(timeout)
     if proc.is_alive():
         _kill(proc)
-        return _write_failure(job_cfg, job_dir, "timeout",
+        return _write_failure(spec, job_dir, "timeout",
                               f"job exceeded its time limit of {timeout:g} s and was stopped",
                               started)
     record = finished_record(job_dir)
@@ -152,15 +211,15 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
         code = proc.exitcode
         why = (f"worker process died with signal {-code}" if code is not None and code < 0
                else f"worker process exited with code {code} without a record")
-        return _write_failure(job_cfg, job_dir, "crashed", why, started)
+        return _write_failure(spec, job_dir, "crashed", why, started)
     return record
 
 
-def _child(job_cfg: dict, job_dir: str, parent_pid: int):
+def _child(spec: JobSpec, job_dir: str, parent_pid: int):
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     _die_with_parent(parent_pid)
     try:
-        execute_job(job_cfg, Path(job_dir))
+        execute_job(spec, Path(job_dir))
     finally:
         sys.stdout.flush()
         sys.stderr.flush()
@@ -189,22 +248,40 @@ def _kill(proc):
     proc.join(5)
 
 
-def _base_record(job_cfg: dict) -> dict:
+#: exit code of a single run, by failure kind (see lfdbench/cli.py); anything else is 1
+EXIT_CODES = {"invalid_config": ConfigError.exit_code,
+              "InvalidDemonstrationError": InvalidDemonstrationError.exit_code,
+              "OutputError": OutputError.exit_code}
+
+
+def exit_code_for(failure_kind: str | None) -> int:
+    """The exit code of a single run that ended with ``failure_kind`` (0 for none)."""
+    if failure_kind is None:
+        return 0
+    if failure_kind.startswith("fit_failed:"):
+        return FitFailed.exit_code
+    return EXIT_CODES.get(failure_kind, 1)
+
+
+def _base_record(spec: JobSpec) -> dict:
+    method_cfg = spec.cfg.get("method") or {}
+    task_cfg = spec.cfg.get("task") or {}
     return {
         "schema": RUN_SCHEMA,
-        "job_id": job_id(job_cfg),
-        "job_hash": job_hash(job_cfg),
+        "job_id": spec.id,
+        "job_hash": spec.hash,
         "status": None,
         "failure_kind": None,
         "error": None,
-        "config": job_cfg,
-        "seed": job_cfg.get("seed"),
-        "method": {"name": (job_cfg.get("method") or {}).get("name"),
-                   "params": {k: v for k, v in (job_cfg.get("method") or {}).items() if k != "name"}},
+        "exit_code": None,
+        "config": spec.cfg,
+        "seed": spec.cfg.get("seed"),
+        "method": {"name": method_cfg.get("name"),
+                   "params": {k: v for k, v in method_cfg.items() if k != "name"}},
         # the id also in records the parent writes for a timed-out or crashed job, so the
         # report puts them in their task's table
-        "task": {"name": (job_cfg.get("task") or {}).get("name"), "id": _task_id(job_cfg),
-                 "params": {k: v for k, v in (job_cfg.get("task") or {}).items() if k != "name"}},
+        "task": {"name": task_cfg.get("name"), "id": spec.task_id,
+                 "params": {k: v for k, v in task_cfg.items() if k != "name"}},
         "metrics": {},
         "metric_notes": {},
         "timings": {},
@@ -213,12 +290,30 @@ def _base_record(job_cfg: dict) -> dict:
     }
 
 
-def _write_failure(job_cfg, job_dir, kind, message, started) -> dict:
-    rec = _base_record(job_cfg)
-    rec.update(status="failed", failure_kind=kind, error=message,
-               timings={"total_s": time.time() - started}, finished=now_iso(), complete=True)
-    atomic_write_json(Path(job_dir) / "run.json", rec)
-    return read_run_record(Path(job_dir) / "run.json")
+def _describe_plugins(rec: dict, spec: JobSpec):
+    """What the report needs to label a run: the plugins' own descriptions.
+
+    Filled in as far as the plugins load, so a record the parent writes for a
+    crashed or timed-out job is labelled like the others.
+    """
+    try:
+        cls = registry.get_class("method", spec.method_name)
+        rec["method"].update(display_name=cls.label(), order=cls.order)
+    except Exception:
+        pass
+    try:
+        task_name, task_params = split_plugin_cfg(spec.cfg.get("task"), "task")
+        rec["task"].update(registry.make("task", task_name, task_params).describe())
+    except Exception:
+        pass
+
+
+def _write_failure(spec: JobSpec, job_dir, kind, message, started) -> dict:
+    rec = _base_record(spec)
+    _describe_plugins(rec, spec)
+    rec.update(status="failed", failure_kind=kind, error=message)
+    rec["timings"]["total_s"] = time.time() - started
+    return _finish(rec, job_dir, None)
 
 
 def _seed_everything(seed: int):
@@ -226,7 +321,7 @@ def _seed_everything(seed: int):
     np.random.seed(seed % 2**32)
 
 
-def execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
+def execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
     """Run the job in this process and write its records (never raises LfdBenchError).
 
     BLAS and OpenMP run single-threaded inside a job: its matrices are tiny, and
@@ -234,14 +329,18 @@ def execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
     """
     from .threads import single_threaded
 
+    if isinstance(spec, dict):
+        spec = JobSpec.from_config(spec)
     with single_threaded():
-        return _execute_job(job_cfg, job_dir, on_stage=on_stage)
+        return _execute_job(spec, Path(job_dir), on_stage=on_stage)
 
 
-def _execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
+def _execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
     stage = on_stage or (lambda s: None)
     t_start = time.time()
-    rec = _base_record(job_cfg)
+    job_cfg = spec.cfg
+    rec = _base_record(spec)
+    _describe_plugins(rec, spec)
     seed = job_cfg.get("seed", 0)
     try:
         if isinstance(seed, bool) or not isinstance(seed, int):
@@ -252,7 +351,6 @@ def _execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
         method_name, method_params = split_plugin_cfg(job_cfg.get("method"), "method")
         task_name, task_params = split_plugin_cfg(job_cfg.get("task"), "task")
         task = registry.make("task", task_name, task_params)
-        rec["task"]["id"] = task.task_id
         method_cls = registry.get_class("method", method_name)
         method_params = _fill_seed(method_cls, method_params, seed)
         method = registry.make("method", method_name, method_params)
@@ -262,7 +360,7 @@ def _execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
                              time_indexed=bool(method_cls.time_indexed))
         stage("loading task")
         task.load()
-        rec["task"].update(id=task.task_id, version=task.version, n_dims=task.n_dims,
+        rec["task"].update(version=task.version, n_dims=task.n_dims,
                            fingerprint=task.fingerprint(), protocol=task.protocol(),
                            source=registry.plugin_info("task", task_name).source)
         skip, reason = method.skip(task)
@@ -270,7 +368,7 @@ def _execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
             rec.update(status="skipped", failure_kind="skipped", error=str(reason or "skipped"))
             return _finish(rec, job_dir, t_start)
 
-        models, fit_s, fit_info = {}, {}, {}
+        models, fit_s, fit_info, fit_demos = {}, {}, {}, {}
         for set_name, demos in task.fit_sets().items():
             stage(f"fitting {set_name}")
             model = method.clone()
@@ -283,7 +381,7 @@ def _execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
                 rec["timings"]["fit_s"] = fit_s
                 rec["method"]["fit_info"] = fit_info
             _check_finite_model(model, demos, set_name)
-            models[set_name] = model
+            models[set_name], fit_demos[set_name] = model, demos
         rec["method"]["choices"] = method.choices() if not models else \
             next(iter(models.values())).choices()
         rec["certificate"] = _certificate_summary(fit_info)
@@ -293,25 +391,21 @@ def _execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
         result = task.evaluate(models, integrator=integrator, seed=seed)
         rec["timings"]["evaluate_s"] = time.perf_counter() - t0
         metrics = dict(result.metrics)
-        if "TrainingTime" in task.metric_names:
+        names = task.metric_names()
+        if "TrainingTime" in names:
             metrics["TrainingTime"] = float(sum(fit_s.values()))
-        rec["metrics"] = {k: metrics.get(k) for k in task.metric_names} | {
-            k: v for k, v in metrics.items() if k not in task.metric_names}
+        rec["metrics"] = {k: metrics.get(k) for k in names} | {
+            k: v for k, v in metrics.items() if k not in names}
         rec["metric_notes"] = result.notes
         rec["details"] = result.details
 
         for set_name, model in models.items():
-            fname = "model.pkl" if len(models) == 1 else f"model-{set_name}.pkl"
-            model.save(job_dir / fname)
+            model.save(job_dir / _model_file(set_name, len(models)))
         if job_cfg.get("save_rollouts", True) and result.arrays:
             atomic_write_npz(job_dir / "rollouts.npz", result.arrays)
         if job_cfg.get("figures", True):
             stage("figures")
-            try:
-                rec["figures"] = [str(p.relative_to(job_dir)) for p in
-                                  task.write_figures(models, result, job_dir)]
-            except Exception as exc:  # a figure never fails a job; say why it is missing
-                rec["figures_error"] = f"{type(exc).__name__}: {exc}"
+            rec["figures"] = _write_figures(task, models, fit_demos, result, job_dir, rec)
         rec["status"] = "ok"
     except FitFailed as exc:
         rec.update(status="failed", failure_kind=f"fit_failed:{exc.status}", error=exc.message)
@@ -327,12 +421,37 @@ def _execute_job(job_cfg: dict, job_dir: Path, *, on_stage=None) -> dict:
     return _finish(rec, job_dir, t_start)
 
 
-def _finish(rec: dict, job_dir: Path, t_start: float) -> dict:
-    rec["timings"]["total_s"] = time.time() - t_start
+def _model_file(set_name: str, n_sets: int) -> str:
+    return "model.pkl" if n_sets == 1 else f"model-{set_name}.pkl"
+
+
+def _write_figures(task, models, fit_demos, result, job_dir: Path, rec: dict) -> list[str]:
+    """The task's figures, then each model's own (a field plot); a figure never fails a job."""
+    paths, errors = [], []
+    try:
+        paths += task.write_figures(models, result, job_dir)
+    except Exception as exc:
+        errors.append(f"{type(exc).__name__}: {exc}")
+    for set_name, model in models.items():
+        folder = job_dir if len(models) == 1 else job_dir / f"figures-{set_name}"
+        try:
+            paths += model.write_figures(fit_demos[set_name], folder) or []
+        except Exception as exc:
+            errors.append(f"{set_name}: {type(exc).__name__}: {exc}")
+    if errors:
+        rec["figures_error"] = "; ".join(errors)
+    return [str(Path(p).relative_to(job_dir)) for p in paths]
+
+
+def _finish(rec: dict, job_dir: Path, t_start: float | None) -> dict:
+    if t_start is not None:
+        rec["timings"]["total_s"] = time.time() - t_start
+    rec["exit_code"] = exit_code_for(rec.get("failure_kind") if rec["status"] == "failed" else None)
     rec["finished"] = now_iso()
     rec["complete"] = True
+    rec = to_jsonable(rec)
     atomic_write_json(Path(job_dir) / "run.json", rec)
-    return read_run_record(Path(job_dir) / "run.json")
+    return rec
 
 
 def _fill_seed(method_cls, params: dict, seed: int) -> dict:

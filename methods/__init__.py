@@ -1,1 +1,7 @@
-"""Built-in method plugins (installed as ``lfdbench.methods``): one module, one class."""
+"""Built-in method plugins (installed as ``lfdbench.methods``).
+
+Each module or package here is one provider and owns all of its code:
+``dmp`` (DMP), ``gmr`` (SEDS and CLF-DM, sharing one Gaussian mixture
+regression), ``polyfield`` (VF-P and CVF-P). They use only the public API,
+``from lfdbench import ...``.
+"""

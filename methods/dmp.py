@@ -40,11 +40,8 @@ from typing import Sequence
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from lfdbench.demos import Demonstration, validate_demos
-from lfdbench.errors import ConfigError
-from lfdbench.integrate import finalize_trajectory
-from lfdbench.method import Method
-from lfdbench.threads import single_threaded
+from lfdbench import (ConfigError, Demonstration, Interval, Method, Options, Trajectory,
+                      finalize_trajectory, single_threaded, validate_demos)
 
 #: regressions that fit the forcing-term weights
 REGRESSIONS = ("lwr", "lstsq")
@@ -88,11 +85,27 @@ class DMP(Method):
     """
 
     name = "dmp"
+    display_name = "DMP"
+    order = 0
     version = "1"
     time_indexed = True
     reference = ("A. J. Ijspeert, J. Nakanishi, H. Hoffmann, P. Pastor, S. Schaal, "
                  "'Dynamical Movement Primitives: Learning Attractor Models for Motor "
                  "Behaviors', Neural Computation 25(2):328-373, 2013")
+
+    param_constraints = {
+        "n_basis": Interval(int, 2, None),
+        "alpha_z": Interval(float, 0, None, closed="neither"),
+        "beta_z": [None, Interval(float, 0, None, closed="neither")],
+        "alpha_s": [None, Interval(float, 0, None, closed="neither")],
+        "width_factor": Interval(float, 0, None, closed="neither"),
+        "regression": Options(REGRESSIONS),
+        "amplitude_scaling": Options(AMPLITUDE_SCALINGS),
+        # below the number of training demonstrations: checked in fit
+        "demo_index": Interval(int, 0, None),
+        "rtol": Interval(float, 0, None, closed="neither"),
+        "atol": Interval(float, 0, None, closed="neither"),
+    }
 
     def __init__(self, n_basis: int = 25, alpha_z: float = 25.0, beta_z: float | None = None,
                  alpha_s: float | None = None, width_factor: float = 0.55,
@@ -117,31 +130,6 @@ class DMP(Method):
         beta_z = alpha_z / 4.0 if self.beta_z is None else float(self.beta_z)
         alpha_s = alpha_z / 6.0 if self.alpha_s is None else float(self.alpha_s)
         return alpha_z, beta_z, alpha_s
-
-    def _check_params(self, n_demos: int):
-        def positive(key, value):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ConfigError(f"dmp.{key} must be a positive number, got {value!r}")
-
-        if (isinstance(self.n_basis, bool) or not isinstance(self.n_basis, (int, np.integer))
-                or self.n_basis < 2):
-            raise ConfigError(f"dmp.n_basis must be an integer >= 2, got {self.n_basis!r}")
-        positive("alpha_z", self.alpha_z)
-        for key in ("beta_z", "alpha_s"):
-            if getattr(self, key) is not None:
-                positive(key, getattr(self, key))
-        for key in ("width_factor", "rtol", "atol"):
-            positive(key, getattr(self, key))
-        if self.regression not in REGRESSIONS:
-            raise ConfigError(f"dmp.regression must be one of {REGRESSIONS}, "
-                              f"got {self.regression!r}")
-        if self.amplitude_scaling not in AMPLITUDE_SCALINGS:
-            raise ConfigError(f"dmp.amplitude_scaling must be one of {AMPLITUDE_SCALINGS}, "
-                              f"got {self.amplitude_scaling!r}")
-        if (isinstance(self.demo_index, bool) or not isinstance(self.demo_index, (int, np.integer))
-                or not 0 <= self.demo_index < n_demos):
-            raise ConfigError(f"dmp.demo_index must be an integer in 0..{n_demos - 1} (one of the "
-                              f"{n_demos} training demonstrations), got {self.demo_index!r}")
 
     def _amplitude(self, goal: np.ndarray, starts: np.ndarray) -> np.ndarray:
         """Per-start factor of the forcing term: ``g - y0`` (paper) or ones.
@@ -188,8 +176,12 @@ class DMP(Method):
 
     def _fit(self, demos: Sequence[Demonstration]) -> "DMP":
         start = time.perf_counter()
+        self.validate_params()
         demos = validate_demos(demos)
-        self._check_params(len(demos))
+        if not self.demo_index < len(demos):
+            raise ConfigError(f"method.demo_index must be an integer in 0..{len(demos) - 1} (one "
+                              f"of the {len(demos)} training demonstrations), "
+                              f"got {self.demo_index!r}")
         alpha_z, beta_z, alpha_s = self._constants()
         demo = demos[int(self.demo_index)]
         t = demo.t - demo.t[0]
@@ -320,7 +312,6 @@ class DMP(Method):
         g = self.goal_ if goal is None else np.asarray(goal, float).reshape(n_dims)
         responses = self._unit_responses(t - t[0])
         if responses is None:
-            from lfdbench.integrate import Trajectory
             return [Trajectory(t[:1].copy(), x0[i:i + 1].copy(), np.zeros((1, n_dims)),
                                "solver_failed", None, "DMP integration failed")
                     for i in range(n_starts)]

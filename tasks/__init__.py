@@ -1,1 +1,1 @@
-"""Built-in task plugins (installed as ``lfdbench.tasks``): one module, one class."""
+"""Built-in task plugins (installed as ``lfdbench.tasks``): one package per task, owning its code and data."""

@@ -1,14 +1,14 @@
 """Shared fixtures.
 
-The third-party test plugin in ``tests/plugin_pkg`` is installed with
-``pip install --target`` into a session folder and made visible only to the
-tests that ask for it (``toy_plugin``), so it never leaks into the user's
-environment or into the real result tables.
+The third-party test plugins, a method package in ``tests/plugin_pkg`` and a
+task package in ``tests/task_pkg``, are installed with ``pip install --target``
+into session folders and made visible only to the tests that ask for them
+(``toy_plugin``, ``toy_task``), so they never leak into the user's environment
+or into the real result tables.
 """
 
 from __future__ import annotations
 
-import importlib
 import os
 import subprocess
 import sys
@@ -18,37 +18,56 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PLUGIN_SRC = REPO / "tests" / "plugin_pkg"
+TASK_PLUGIN_SRC = REPO / "tests" / "task_pkg"
 
 
 def _clear_plugin_caches():
     from lfdbench import registry
 
-    registry._plugins.cache_clear()
-    importlib.invalidate_caches()
+    registry.clear_caches()
 
 
-@pytest.fixture(scope="session")
-def toy_plugin_dir(tmp_path_factory) -> Path:
-    """Folder holding the installed toy plugin (on no path by default)."""
-    target = tmp_path_factory.mktemp("toy_plugin_site")
+def _install(src: Path, target: Path) -> Path:
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
-                    "--no-build-isolation", "--target", str(target), str(PLUGIN_SRC)],
+                    "--no-build-isolation", "--target", str(target), str(src)],
                    check=True, capture_output=True, text=True)
     return target
 
 
-@pytest.fixture
-def toy_plugin(toy_plugin_dir, monkeypatch):
-    """Put the toy plugin on sys.path (and PYTHONPATH for subprocesses)."""
-    monkeypatch.syspath_prepend(str(toy_plugin_dir))
+@pytest.fixture(scope="session")
+def toy_plugin_dir(tmp_path_factory) -> Path:
+    """Folder holding the installed toy method plugin (on no path by default)."""
+    return _install(PLUGIN_SRC, tmp_path_factory.mktemp("toy_plugin_site"))
+
+
+@pytest.fixture(scope="session")
+def toy_task_dir(tmp_path_factory) -> Path:
+    """Folder holding the installed toy task plugin (on no path by default)."""
+    return _install(TASK_PLUGIN_SRC, tmp_path_factory.mktemp("toy_task_site"))
+
+
+def _on_path(folder: Path, monkeypatch, module_prefix: str):
+    monkeypatch.syspath_prepend(str(folder))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
-        filter(None, [str(toy_plugin_dir), os.environ.get("PYTHONPATH", "")])))
+        filter(None, [str(folder), os.environ.get("PYTHONPATH", "")])))
     _clear_plugin_caches()
-    yield toy_plugin_dir
-    for name in [m for m in sys.modules if m.startswith("lfdbench_toyplugin")]:
+    yield folder
+    for name in [m for m in sys.modules if m.startswith(module_prefix)]:
         del sys.modules[name]
     monkeypatch.undo()
     _clear_plugin_caches()
+
+
+@pytest.fixture
+def toy_plugin(toy_plugin_dir, monkeypatch):
+    """Put the toy method plugin on sys.path (and PYTHONPATH for subprocesses)."""
+    yield from _on_path(toy_plugin_dir, monkeypatch, "lfdbench_toyplugin")
+
+
+@pytest.fixture
+def toy_task(toy_task_dir, monkeypatch):
+    """Put the toy task plugin on sys.path (and PYTHONPATH for subprocesses)."""
+    yield from _on_path(toy_task_dir, monkeypatch, "lfdbench_toytask")
 
 
 def run_cli(args: list[str], cwd: Path, timeout: float = 300, env: dict | None = None):

@@ -124,18 +124,6 @@ def run_cli_many(arg_lists: list[list[str]], cwd: Path, parallel: int = 3, timeo
     return results  # type: ignore[return-value]
 
 
-class _InlinePlugin:
-    """A registry entry for a class defined in a test (duck-types registry.PluginInfo)."""
-
-    def __init__(self, kind: str, name: str, cls: type):
-        self.kind, self.name, self.cls = kind, name, cls
-        self.target = f"{cls.__module__}:{cls.__qualname__}"
-        self.source = "defined in a test"
-
-    def load(self):
-        return self.cls
-
-
 def register_plugins(monkeypatch, kind: str, classes: dict[str, type]):
     """Make ``classes`` (name -> class) registered ``kind`` plugins for one test.
 
@@ -148,7 +136,9 @@ def register_plugins(monkeypatch, kind: str, classes: dict[str, type]):
     def plugins(k: str):
         found = dict(real(k))
         if k == kind:
-            found.update({n: _InlinePlugin(kind, n, c) for n, c in classes.items()})
+            found.update({n: registry.PluginInfo(kind, n, f"{c.__module__}:{c.__qualname__}",
+                                                 "defined in a test", cls=c)
+                          for n, c in classes.items()})
         return found
 
     plugins.cache_clear = real.cache_clear  # conftest clears the cache between tests

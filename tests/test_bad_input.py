@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lfdbench import Demonstration, InvalidDemonstrationError, Method, registry, runner
+from lfdbench import Check, Demonstration, Interval, InvalidDemonstrationError, Method, registry, runner
 from lfdbench.checks import check_method, synthetic_demos
 from lfdbench.errors import ConfigError, LfdBenchError, UnknownPluginError
 from lfdbench.tasks.lasa import LASA
@@ -146,7 +146,7 @@ def test_linear_and_polynomial_fields_are_unit_equivariant(toy_plugin, spirals, 
     """toy_linear (the test plugin) and VF-P give f_s(s x) = s f(x) at any units."""
     from lfdbench_toyplugin.linear import ToyLinear
 
-    from lfdbench.methods.vfp import VFP
+    from lfdbench.methods.polyfield import VFP
 
     s = 10.0 ** exponent
     census.bad_input("data in units 10^-6 .. 10^6")
@@ -159,8 +159,7 @@ def test_linear_and_polynomial_fields_are_unit_equivariant(toy_plugin, spirals, 
 
 @pytest.mark.parametrize("scale", [1e-6, 1e6])
 def test_cvfp_works_and_is_certified_at_extreme_units(spirals, scale):
-    pytest.importorskip("lfdbench.methods.cvfp")
-    from lfdbench.methods.cvfp import CVFP
+    from lfdbench.methods.polyfield import CVFP
 
     census.bad_input(f"CVF-P on data in units x{scale:g}")
     X = np.vstack([d.x[::25] for d in spirals])
@@ -172,7 +171,7 @@ def test_cvfp_works_and_is_certified_at_extreme_units(spirals, scale):
 
 
 def test_demos_off_the_goal_still_fit_and_vfp_keeps_f_at_the_goal_zero(spirals):
-    from lfdbench.methods.vfp import VFP
+    from lfdbench.methods.polyfield import VFP
 
     census.bad_input("demonstrations ending 5 mm off the goal (method level)")
     off = [Demonstration(d.t, d.x + 5.0, d.xdot, d.name) for d in spirals]
@@ -182,7 +181,7 @@ def test_demos_off_the_goal_still_fit_and_vfp_keeps_f_at_the_goal_zero(spirals):
 
 
 def test_too_short_demonstrations_for_polynomial_paths_get_a_clear_error(spirals):
-    from lfdbench.methods.vfp import VFP
+    from lfdbench.methods.polyfield import VFP
 
     census.bad_input("3-sample demonstrations for VF-P with cubic path pieces")
     short = [Demonstration(d.t[::90], d.x[::90], d.xdot[::90], d.name) for d in spirals]
@@ -194,13 +193,14 @@ def test_too_short_demonstrations_for_polynomial_paths_get_a_clear_error(spirals
 # -- 3. unknown names and wrongly typed config values ------------------------------------------
 def test_unknown_names_are_config_errors_listing_the_choices():
     census.bad_input("unknown method name")
-    with pytest.raises(UnknownPluginError, match=r"unknown method 'nope'; registered: .*vfp"):
+    with pytest.raises(UnknownPluginError, match=r"unknown method 'nope' \(registered: .*vfp"):
         registry.make("method", "nope")
     census.bad_input("unknown method parameter")
     with pytest.raises(UnknownPluginError, match=r"method 'vfp' has no parameter\(s\) \['degre'\]"):
         registry.make("method", "vfp", {"degre": 3})
     census.bad_input("unknown LASA shape")
-    with pytest.raises(ConfigError, match="unknown LASA shape 'Angel'; valid shapes: .*Angle"):
+    with pytest.raises(ConfigError, match=r"shape must be one of the 30 LASA shapes \(Angle, .*\), "
+                                          r"got 'Angel'; did you mean 'Angle'\?"):
         LASA(shape="Angel").load()
 
 
@@ -208,9 +208,9 @@ LASA_FAST = {"name": "lasa", "shape": "Angle", "horizon_factor": 3, "grid_per_ax
 
 #: (where, value, message): each must end as a failed record of kind invalid_config
 BAD_VALUES = [
-    ("method.degree", "abc", r"method.degree must be an integer \(default 5\), got 'abc'"),
+    ("method.degree", "abc", r"method.degree must be an integer >= 0, got 'abc'"),
     ("method.degree", 2.5, "method.degree must be an integer"),
-    ("method.goal_equilibrium", "yes", "method.goal_equilibrium must be a boolean"),
+    ("method.goal_equilibrium", "yes", "method.goal_equilibrium must be true or false, got 'yes'"),
     ("method.degre", 3, r"has no parameter\(s\) \['degre'\]"),
     ("method.name", "nope", "unknown method 'nope'"),
     ("seed", "x", "seed must be an integer, got 'x'"),
@@ -219,11 +219,11 @@ BAD_VALUES = [
     ("integrator.rtol", -1, "integrator.rtol must be a positive number, got -1"),
     ("integrator.method", "Euler", "integrator.method: unknown scipy method 'Euler'"),
     ("integrator.windows", 0, "integrator.windows must be a positive integer"),
-    ("task.train", 3, r"task.train must be a list \(default \(1, 2, 3, 4\)\), got 3 of type int"),
+    ("task.train", 3, r"task.train must be a non-empty list of demonstration numbers .*, got 3$"),
     ("task.train", [0, 9], r"task.train must be a non-empty list of demonstration numbers 1..7"),
-    ("task.test", [5, 5], "task.test repeats a demonstration"),
+    ("task.test", [5, 5], r"task.test must be .* each at most once, got \[5, 5\]"),
     ("task.goal_radius", "big", "task.goal_radius must be a number"),
-    ("task.shape", "Nope", "unknown LASA shape 'Nope'"),
+    ("task.shape", "Nope", "task.shape must be one of the 30 LASA shapes .*, got 'Nope'"),
     ("task.name", "nope", "unknown task 'nope'"),
 ]
 
@@ -278,6 +278,7 @@ class _Linear(Method):
     """x' = A x by least squares: meets the contract (the control)."""
 
     version = "0"
+    param_constraints = {"ridge": Interval(float, 0, None)}
 
     def __init__(self, ridge=0.0):
         self.ridge = ridge
@@ -380,8 +381,28 @@ class SkipWrongAnswer(_Linear):
         return "no"
 
 
-CONFIG = "config lists every parameter"  # no inline class ships a Hydra config
+class Unconstrained(_Linear):
+    param_constraints: dict = {}
+
+
+class DefaultBreaksConstraint(_Linear):
+    def __init__(self, ridge=-1.0):
+        self.ridge = ridge
+
+
+class DefaultNotConfigurable(_Linear):
+    param_constraints = {"ridge": [None, Interval(float)], "weights": Check(len, "an array")}
+
+    def __init__(self, ridge=None, weights=np.ones(2)):
+        self.ridge = ridge
+        self.weights = weights
+
+
+CONSTRAINED = "every parameter is constrained and configurable"
 BROKEN = {
+    Unconstrained: (CONSTRAINED, r"param_constraints has no entry for \['ridge'\]", True),
+    DefaultBreaksConstraint: (CONSTRAINED, r"defaults break their own constraints: \['ridge'\]", True),
+    DefaultNotConfigurable: (CONSTRAINED, r"cannot be written in a config", False),
     # class: (the promise it breaks, message, True if no other check may fail)
     ComputesInInit: ("constructor stores parameters only", r"it set \['gram_'\]", True),
     HiddenParameters: ("constructor stores parameters only", "explicitly", False),
@@ -413,8 +434,7 @@ def inline_methods(monkeypatch):
 
 def test_check_method_passes_a_plugin_that_keeps_the_contract(inline_methods):
     failed = {r.name: r.message for r in check_method("goodlinear") if not r.passed}
-    assert set(failed) == {CONFIG}, failed
-    assert "no config method/goodlinear.yaml" in failed[CONFIG]
+    assert not failed, failed
 
 
 @pytest.mark.parametrize("cls", list(BROKEN), ids=lambda c: c.__name__)
@@ -425,7 +445,7 @@ def test_check_method_reports_each_broken_promise(inline_methods, cls):
     assert not results[label].passed, f"{cls.__name__} passed '{label}'"
     assert re.search(message, results[label].message), results[label].message
     if alone:
-        failed = {name for name, r in results.items() if not r.passed} - {CONFIG}
+        failed = {name for name, r in results.items() if not r.passed}
         assert failed == {label}
 
 

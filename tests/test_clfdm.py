@@ -1,23 +1,20 @@
-"""CLF-DM plugin (methods/clfdm.py): learned CLF, correction, convergence on Angle, contract."""
+"""CLF-DM plugin (methods/gmr/clfdm.py): learned CLF, correction, convergence on Angle, contract."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from scipy.optimize import approx_fprime
 
 import lfdbench
 from lfdbench import ConfigError, Demonstration, InvalidDemonstrationError, registry
 from lfdbench.checks import check_method, synthetic_demos
-from lfdbench.gmm import gmr_predict
-from lfdbench.gmm import StackedGMR
-from lfdbench.methods.clfdm import CLFDM, _EnergyProblem
+from lfdbench.configs import config_node
+from lfdbench.methods.gmr import CLFDM
+from lfdbench.methods.gmr.clfdm import _EnergyProblem
+from lfdbench.methods.gmr.mixture import StackedGMR
 from lfdbench.metrics import grid_starts
 from lfdbench.tasks.lasa import LASA
-
-CONF = Path(__file__).resolve().parents[1] / "conf" / "method" / "clfdm.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +126,19 @@ def test_objective_gradient_matches_finite_differences(n_asym, priors, trace_one
         np.testing.assert_allclose(np.trace(mats, axis1=1, axis2=2), 1.0)
 
 
-def test_gmr_matches_the_shared_helper(small):
+def reference_gmr(X, weights, means, covariances, n):
+    """E[x' | x] of a joint GMM, component by component, straight from the formulas."""
+    from scipy.stats import multivariate_normal
+
+    dens = np.stack([w * multivariate_normal(m[:n], c[:n, :n]).pdf(X)
+                     for w, m, c in zip(weights, means, covariances)], axis=1)
+    h = dens / dens.sum(axis=1, keepdims=True)
+    cond = np.stack([m[n:] + (X - m[:n]) @ np.linalg.solve(c[:n, :n], c[:n, n:])
+                     for m, c in zip(means, covariances)], axis=1)  # (N, K, n)
+    return np.einsum("nk,nki->ni", h, cond)
+
+
+def test_gmr_matches_a_plain_reference(small):
     rng = np.random.default_rng(2)
     X = rng.normal(scale=40, size=(50, 2))
     from sklearn.mixture import GaussianMixture
@@ -138,7 +147,7 @@ def test_gmr_matches_the_shared_helper(small):
     gm = GaussianMixture(3, random_state=0).fit(D)
     Q = rng.normal(scale=60, size=(40, 2))
     np.testing.assert_allclose(StackedGMR(gm.weights_, gm.means_, gm.covariances_, 2)(Q),
-                               gmr_predict(Q, gm.weights_, gm.means_, gm.covariances_, 2),
+                               reference_gmr(Q, gm.weights_, gm.means_, gm.covariances_, 2),
                                rtol=1e-10, atol=1e-10)
 
 
@@ -166,8 +175,8 @@ def test_contract_by_hand(small, tmp_path):
         small.predict(np.zeros((3, 3)))
 
 
-def test_config_lists_every_parameter_with_its_default():
-    cfg = yaml.safe_load(CONF.read_text())
+def test_generated_config_lists_every_parameter_with_its_default():
+    cfg = config_node("method", CLFDM)
     assert cfg.pop("name") == "clfdm"
     assert cfg == CLFDM().get_params()
     assert registry.make("method", "clfdm", cfg).get_params() == CLFDM().get_params()

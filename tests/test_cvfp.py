@@ -10,9 +10,9 @@ from scipy.integrate import solve_ivp
 
 from lfdbench import Demonstration
 from lfdbench.errors import ConfigError, FitFailed
-from lfdbench.methods.cvfp import CVFP
-from lfdbench.methods.vfp import VFP
-from lfdbench.polyfield import QuadraticLoss, contraction_matrices
+from lfdbench.methods.polyfield import CVFP, VFP
+from lfdbench.methods.polyfield.contraction import contraction_matrices
+from lfdbench.methods.polyfield.loss import QuadraticLoss
 
 #: sym(A) has eigenvalues -1 and -1.5: x' = A x contracts at rate 1 with M = I
 A_LINEAR = np.array([[-1.0, -2.0], [2.0, -1.5]])
@@ -236,3 +236,35 @@ def test_an_iteration_limited_solution_is_kept_only_if_it_certifies():
     assert model.fit_info_["solve"]["status"] == "optimal_inaccurate"
     assert cert["verified"] and cert["certified_rate"] >= 1.0
     assert model.choices()["rate_solved_for"].startswith("(1 + 0.05) tau")
+
+
+def test_write_figures_draws_a_2d_field_only(lin_demos, lin_cvfp, tmp_path):
+    (path,) = lin_cvfp.write_figures(lin_demos, tmp_path / "figures")
+    assert path == tmp_path / "figures" / "field.png"
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    t = np.linspace(0.0, 3.0, 200)
+    x = np.exp(-t)[:, None] * np.array([[10.0, -5.0, 3.0]])
+    demos3 = [Demonstration(t, x, -x, name="decay3")]
+    assert VFP(degree=2).fit(demos3).write_figures(demos3, tmp_path / "3d") == []
+
+
+@pytest.mark.parametrize("params, match", [
+    ({"degree": -1}, r"\.degree must be an integer >= 0, got -1"),
+    ({"tau": 0.0}, r"\.tau must be a number > 0, got 0.0"),
+    ({"tau_margin": 1.0}, r"\.tau_margin must be a number >= 0 and < 1, got 1.0"),
+    ({"formulation": "sparse"}, r"\.formulation must be one of 'auto', 'direct', 'cvxpy'"),
+    ({"path_pieces": 0}, r"\.path_pieces must be None or an integer >= 1, got 0"),
+    ({"degree": 0}, r"\.degree must be >= 1 when goal_equilibrium is true"),
+    ({"metric": [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]}, r"\.metric must be None or a symmetric"),
+])
+def test_bad_parameters_are_config_errors_before_any_data(params, match):
+    with pytest.raises(ConfigError, match=match):
+        CVFP(**params).validate_params()
+    with pytest.raises(ConfigError, match=match):
+        CVFP(**params).fit(linear_demos(1))
+
+
+def test_a_metric_of_the_wrong_size_is_caught_in_fit(lin_demos):
+    CVFP(metric=np.eye(3).tolist()).validate_params()
+    with pytest.raises(ConfigError, match=r"\.metric must be a 2x2 matrix for 2-D demonstrations"):
+        CVFP(metric=np.eye(3).tolist()).fit(lin_demos)

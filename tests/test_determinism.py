@@ -87,7 +87,7 @@ def _run_twice(cfg: dict, dirs: list[Path]) -> list[dict]:
 @pytest.mark.parametrize("method", ["seds", "cvfp"])
 def test_seeded_and_solver_methods_repeat_bit_for_bit(tmp_path, method):
     """SEDS (random GMM initialisation, seeded) and CVF-P (Clarabel interior point)."""
-    pytest.importorskip(f"lfdbench.methods.{method}")
+    pytest.importorskip("lfdbench.methods." + {"seds": "gmr", "cvfp": "polyfield"}[method])
     cfg = {"method": {"name": method}, "task": dict(LASA_FAST), "seed": 3,
            "integrator": {"method": "RK45", "rtol": 1e-6, "atol": 1e-6, "windows": 30},
            "timeout_s": 600, "figures": False}

@@ -1,17 +1,13 @@
 """DMP plugin (methods/dmp.py): reproduction, convergence and the method contract."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-import yaml
 
 import lfdbench
 from lfdbench import ConfigError, Demonstration, registry
+from lfdbench.configs import config_node
 from lfdbench.methods.dmp import DMP
 from lfdbench.tasks.lasa import LASA
-
-CONF = Path(__file__).resolve().parents[1] / "conf" / "method" / "dmp.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -125,8 +121,8 @@ def test_contract_params_clone_and_round_trip(angle, fitted, tmp_path):
     assert fitted.fit_info_["tau"] == pytest.approx(demo.duration)
 
 
-def test_config_file_matches_constructor():
-    cfg = yaml.safe_load(CONF.read_text())
+def test_generated_config_matches_constructor():
+    cfg = config_node("method", DMP)
     assert cfg.pop("name") == "dmp"
     model = registry.make("method", "dmp", cfg)
     assert model.get_params() == DMP().get_params()

@@ -21,7 +21,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lfdbench import EvalResult, Task, records, runner
+from lfdbench import EvalResult, Interval, MetricSpec, Task, records, runner
 from lfdbench.checks import synthetic_demos
 from lfdbench.errors import OutputError
 from lfdbench.records import CorruptRecordError, atomic_write_json, read_run_record
@@ -43,7 +43,8 @@ class TinyTask(Task):
 
     name = "tiny"
     version = 1
-    metric_names = ("FinalDistance", "TrainingTime")
+    metrics = (MetricSpec("FinalDistance", unit="mm"), MetricSpec("TrainingTime", unit="s"))
+    param_constraints = {"n_steps": Interval(int, 2, None)}
 
     def __init__(self, n_steps=100):
         self.n_steps = n_steps
@@ -397,7 +398,8 @@ def test_joblib_sweep_records_timeout_crash_divergence_and_nan(toy_plugin, tmp_p
         assert sorted(p.name for p in (tmp_path / "f").glob("table1_*.md")) == \
             ["table1_lasa_Angle-v1.md"]
         table = (tmp_path / "f" / "table1_lasa_Angle-v1.md").read_text()
-        rows = {ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")[2:-1]]
+        # row labels carry the metric's units ("TrainingTrajectoryError (mm)")
+        rows = {ln.split("|")[1].strip().split(" (")[0]: [c.strip() for c in ln.split("|")[2:-1]]
                 for ln in table.splitlines() if ln.startswith("| ")}
         columns = rows["metric"]
         cell = lambda metric, mode: rows[metric][columns.index(f"toy_faulty (mode={mode})")]  # noqa
@@ -428,7 +430,7 @@ SOLVER_FAULTS = {
 
 @pytest.mark.parametrize("fault", list(SOLVER_FAULTS))
 def test_solver_faults_are_recorded_failures(tmp_path, fault):
-    pytest.importorskip("lfdbench.methods.cvfp")
+    pytest.importorskip("lfdbench.methods.polyfield")
     params, kind, fragments = SOLVER_FAULTS[fault]
     if fault == "solver not installed":
         import cvxpy

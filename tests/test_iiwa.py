@@ -12,14 +12,17 @@ import numpy as np
 import pybullet
 import pytest
 
-from lfdbench.errors import ConfigError
-from lfdbench.kinematics import (IKMap, JointGrid, link_volume_points, load_or_build_ik_map,
-                                 pybullet_fk_error, quaternion_to_matrix)
-from lfdbench.modulation import ObstacleModulation
-from lfdbench.tasks.iiwa import (HOME, PHASES, DemoTrackingField, IiwaPickPlace, _data_path,
-                                 demo_clearance,
-                                 generate_demonstrations, iiwa_chain, plot_episodes,
-                                 read_demo_file)
+from lfdbench import ConfigError
+from lfdbench.tasks.iiwa import IiwaPickPlace
+from lfdbench.tasks.iiwa.demos import (PHASES, demo_clearance, generate_demonstrations,
+                                       read_demo_file)
+from lfdbench.tasks.iiwa.ikmap import IKMap, JointGrid, ik_map_key, load_or_build_ik_map
+from lfdbench.tasks.iiwa.kinematics import (SerialChain, link_volume_points, pybullet_fk_error,
+                                            quaternion_to_matrix)
+from lfdbench.tasks.iiwa.modulation import ObstacleModulation
+from lfdbench.tasks.iiwa.plots import plot_episodes
+from lfdbench.tasks.iiwa.scene import HOME, data_path, iiwa_chain
+from lfdbench.tasks.iiwa.tracking import DemoTrackingField
 
 SMALL_MAP = {"map_step": 0.6}
 
@@ -58,7 +61,7 @@ def home_result(home_task, tracking_models):
 def test_forward_kinematics_matches_pybullet():
     chain = iiwa_chain()
     q = np.random.default_rng(7).uniform(chain.lower, chain.upper, size=(25, 7))
-    pos_err, rot_err = pybullet_fk_error(chain, q, _data_path("kuka_iiwa/model.urdf"))
+    pos_err, rot_err = pybullet_fk_error(chain, q, data_path("kuka_iiwa/model.urdf"))
     assert pos_err < 1e-6, pos_err
     assert rot_err < 1e-5, rot_err
 
@@ -101,8 +104,6 @@ def test_ik_map_inverts_forward_kinematics_and_is_cached(tmp_path):
     assert key2 == key and not built2
     assert np.array_equal(again.indices, ik_map.indices) and np.array_equal(again.indptr, ik_map.indptr)
     other = JointGrid(0.5, (0, 1, 2, 3), HOME, tuple(chain.lower), tuple(chain.upper), 0.05)
-    from lfdbench.kinematics import ik_map_key
-
     assert ik_map_key(chain, other, voxel_size=0.05, point_spacing=0.025, links=range(1, 8)) != key
 
 
@@ -205,13 +206,22 @@ def test_physics_rate_must_divide_the_control_rate():
     assert IiwaPickPlace(physics_rate=200).substeps == 4
     with pytest.raises(ConfigError, match="not a multiple"):
         IiwaPickPlace(physics_rate=240).load()
-    with pytest.raises(ConfigError, match="unknown condition"):
+    with pytest.raises(ConfigError, match=r"condition must be one of 'home', .* got 'sideways'"):
         IiwaPickPlace(condition="sideways").load()
+
+
+def test_every_parameter_has_a_declared_constraint():
+    assert set(IiwaPickPlace.param_constraints) == set(IiwaPickPlace.default_params())
+    IiwaPickPlace().validate_params()
+    with pytest.raises(ConfigError, match=r"map_joints must be a non-empty list of distinct joint "
+                                          r"numbers 1..7, got \[1, 1\]"):
+        IiwaPickPlace(map_joints=[1, 1]).validate_params()
+    assert IiwaPickPlace.headline_metrics()[:3] == ("Successes", "AtGoal", "EmergencyBrakes")
 
 
 def test_stand_in_field_succeeds_from_home(home_task, home_result):
     m = home_result.metrics
-    assert list(m) == list(IiwaPickPlace.metric_names)
+    assert list(m) == list(IiwaPickPlace.metric_names())
     assert m["Successes"] == "1/1" and m["EmergencyBrakes"] == 0 and m["Collisions"] == 0
     assert m["AtGoal"] == "1/1" and home_result.details["episodes"][0]["at_goal"]
     ep = home_result.details["episodes"][0]
@@ -332,27 +342,16 @@ def test_figure_is_written(tmp_path, home_result):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_config_lists_every_constructor_parameter():
-    import inspect
+def test_generated_config_lists_every_parameter_and_passes_its_constraints():
+    from lfdbench.configs import config_node
 
-    from omegaconf import OmegaConf
-
-    from conftest import REPO
-
-    cfg = OmegaConf.to_container(OmegaConf.load(REPO / "conf" / "task" / "iiwa.yaml"))
-    assert cfg.pop("name") == "iiwa"
-    params = inspect.signature(IiwaPickPlace.__init__).parameters
-    assert set(cfg) == set(params) - {"self"}
-    for key, value in cfg.items():
-        default = params[key].default
-        if isinstance(default, tuple):
-            default = list(default)
-        assert value == default, key
+    node = config_node("task", IiwaPickPlace)
+    assert node.pop("name") == "iiwa"
+    assert set(node) == set(IiwaPickPlace.default_params())
+    IiwaPickPlace(**node).validate_params()  # the config's lists pass as the defaults' tuples do
 
 
 def test_fixed_joints_fold_into_the_chain(tmp_path):
-    from lfdbench.kinematics import SerialChain
-
     box = '<collision><origin xyz="0 0 0.05"/><geometry><box size="0.02 0.02 0.1"/></geometry></collision>'
     inertial = '<inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>'
     urdf = f"""<robot name="toy">

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from lfdbench import ConfigError, Method
-from lfdbench.tasks.lasa import LASA, METRICS, dataset_dir, shape_names
+from lfdbench.tasks.lasa import LASA, dataset_dir, shape_names
 
 
 class _Linear(Method):
@@ -37,12 +37,13 @@ def test_all_30_shapes_load_with_protocol_split():
 
 
 @pytest.mark.parametrize("params,match", [
-    ({"shape": "Angel"}, "unknown LASA shape 'Angel'"),
-    ({"shape": 3}, "unknown LASA shape"),
+    ({"shape": "Angel"}, r"shape must be one of the 30 LASA shapes .*, got 'Angel'; "
+                         r"did you mean 'Angle'\?"),
+    ({"shape": 3}, "shape must be one of the 30 LASA shapes"),
     ({"train": [0, 1]}, "demonstration numbers 1..7"),
     ({"train": "1234"}, "list of demonstration numbers"),
-    ({"test": [5, 5]}, "repeats"),
-    ({"goal_radius": -1}, "positive number"),
+    ({"test": [5, 5]}, r"each at most once, got \[5, 5\]"),
+    ({"goal_radius": -1}, "goal_radius must be a number > 0"),
     ({"grid_per_axis": 1.5}, "integer >= 2"),
 ])
 def test_bad_task_parameters(params, match):
@@ -50,11 +51,27 @@ def test_bad_task_parameters(params, match):
         LASA(**params).load()
 
 
+def test_declared_parameters_metrics_and_paper_table():
+    assert set(LASA.param_constraints) == set(LASA.default_params())
+    specs = {m.name: m for m in LASA.metrics}
+    assert specs["GridDTWD"].unit == "mm" and specs["GridDTWD"].scale == 1e4
+    assert {n for n, m in specs.items() if m.direction == "higher"} == {
+        "NumberReachedGoal", "GridFractionReachedGoal"}
+    ref = LASA(shape="Angle").reference_table()
+    assert set(ref.columns) == {"dmp", "seds", "clfdm", "cvfp"}
+    assert ref.columns["cvfp"]["GridDTWD"] == "2.0" and ref.columns["dmp"]["NumberReachedGoal"] == "0/7"
+    assert "DurationToGoal" not in ref.columns["dmp"]  # printed as '-' in the paper
+    assert set().union(*ref.columns.values()) <= set(specs)
+    assert ref.settings["cvfp"] == {"degree": 5, "tau": 1.0, "metric": None}
+    assert LASA(shape="CShape").reference_table() is None
+    assert LASA(shape="Angle").describe()["reference"]["source"].startswith("El Khadir")
+
+
 def test_evaluation_reports_every_metric_and_marks_divergence():
     task = LASA(shape="Angle", horizon_factor=3).load()
     stable = _Linear().fit(task.fit_sets()["main"])
     res = task.evaluate({"main": stable})
-    assert set(METRICS) - set(res.metrics) == {"TrainingTime"}
+    assert set(LASA.metric_names()) - set(res.metrics) == {"TrainingTime"}
     assert res.metrics["NumberReachedGoal"].endswith("/7")
     assert 0 <= res.metrics["GridFractionReachedGoal"] <= 1
     assert res.arrays["grid/starts"].shape == (16, 2)

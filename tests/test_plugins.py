@@ -1,27 +1,95 @@
-"""Discovery, the contract checks over every registered method, and config composition."""
+"""Discovery, the contract checks (one test per plugin and check), generated configs, and
+third-party method and task packages running beside the built-ins."""
+
+import ast
+import csv
+import inspect
+import json
+from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
 
 from lfdbench import registry
-from lfdbench.checks import check_method, format_checks
+from lfdbench.checks import check_id, check_method, format_checks, iter_checks
+from lfdbench.configs import register_plugin_configs
 
 from conftest import REPO, run_cli
 
-BUILTIN_METHODS = sorted(p.stem for p in (REPO / "methods").glob("[!_]*.py"))
+BUILTIN_METHODS = ["clfdm", "cvfp", "dmp", "seds", "vfp"]
+BUILTIN_TASKS = ["iiwa", "lasa"]
 
 
 def test_builtin_plugins_are_found_by_convention():
-    assert set(BUILTIN_METHODS) <= set(registry.available("method"))
-    assert "lasa" in registry.available("task")
-    for name in BUILTIN_METHODS:
-        assert registry.plugin_info("method", name).source == "built-in"
+    methods, tasks = registry.available("method"), registry.available("task")
+    for kind, names, found in (("method", BUILTIN_METHODS, methods), ("task", BUILTIN_TASKS, tasks)):
+        assert set(names) <= set(found)
+        for name in names:
+            info = found[name]
+            assert info.source == "built-in" and info.error is None, info
+            assert info.load().name == name
+    # one package may hold a family: VF-P and CVF-P come from methods/polyfield/
+    assert methods["vfp"].target.split(":")[0] == methods["cvfp"].target.split(":")[0] \
+        == "lfdbench.methods.polyfield"
 
 
-@pytest.mark.parametrize("name", BUILTIN_METHODS)
-def test_every_builtin_method_passes_check_method(name):
-    results = check_method(name)
-    assert all(r.passed for r in results), format_checks(name, results)
+@pytest.mark.parametrize("name, label, check", list(iter_checks("method", BUILTIN_METHODS)),
+                         ids=check_id)
+def test_method_contract(name, label, check):
+    check(name)
+
+
+@pytest.mark.parametrize("name, label, check", list(iter_checks("task", BUILTIN_TASKS)),
+                         ids=check_id)
+def test_task_contract(name, label, check):
+    check(name)
+
+
+def test_core_names_no_plugin_and_imports_none():
+    """No module under lfdbench/ imports from methods/ or tasks/ or names a built-in plugin."""
+    names = BUILTIN_METHODS + BUILTIN_TASKS + ["polyfield", "gmr", "CVF-P", "VF-P", "SEDS",
+                                               "CLFDM", "DMP", "LASA", "iiwa", "GridDTWD"]
+    offenders = []
+    for path in sorted((REPO / "lfdbench").rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and \
+                    (node.module.startswith(("lfdbench.methods", "lfdbench.tasks"))
+                     or (node.level and node.module.split(".")[0] in ("methods", "tasks"))):
+                offenders.append(f"{path.name}: imports {node.module}")
+            if isinstance(node, ast.Import):
+                offenders += [f"{path.name}: imports {a.name}" for a in node.names
+                              if a.name.startswith(("lfdbench.methods", "lfdbench.tasks"))]
+        # code, not prose: string constants and names outside docstrings
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.Module, ast.AsyncFunctionDef)):
+                body = getattr(node, "body", [])
+                if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                    body[0].value.value = ""  # drop the docstring
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                words = node.value.replace("/", " ").replace(",", " ").split()
+                offenders += [f"{path.name}: names {w!r}" for w in words if w in names]
+    assert not offenders, offenders
+
+
+def test_builtin_plugins_use_only_the_public_api():
+    import lfdbench
+
+    public = set(lfdbench.__all__)
+    offenders = []
+    for folder in ("methods", "tasks"):
+        for path in sorted((REPO / folder).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 \
+                        and node.module.startswith("lfdbench"):
+                    if node.module != "lfdbench":
+                        offenders.append(f"{path.relative_to(REPO)}: from {node.module}")
+                    else:
+                        offenders += [f"{path.relative_to(REPO)}: {a.name}" for a in node.names
+                                      if a.name not in public]
+    assert not offenders, offenders
 
 
 def test_third_party_plugin_via_entry_points(toy_plugin):
@@ -42,51 +110,127 @@ def test_check_method_fails_a_broken_plugin(toy_plugin):
     assert out.returncode == 4 and "unknown method 'no_such_method'" in out.stdout
 
 
+def test_check_task_from_the_command_line(toy_task):
+    out = run_cli(["check-task", "toy_spiral"], cwd=REPO)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "4 passed, 0 failed" in out.stdout
+
+
+def _broken_distribution(folder: Path, error: str) -> Path:
+    """An installed distribution whose method plugin raises when imported."""
+    (folder / "lfdbench_broken.py").write_text(f"raise RuntimeError({error!r})\n")
+    info = folder / "lfdbench_broken-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: lfdbench-broken\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[lfdbench.methods]\nbroken = lfdbench_broken:Broken\n")
+    return folder
+
+
+def test_a_plugin_that_fails_to_import_is_listed_not_fatal(tmp_path, monkeypatch):
+    site = _broken_distribution(tmp_path, "needs a GPU driver")
+    monkeypatch.setenv("PYTHONPATH", str(site))
+    out = run_cli(["list"], cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    line = next(l for l in out.stdout.splitlines() if l.split()[1:2] == ["broken"])
+    assert "cannot be loaded" in line and "RuntimeError: needs a GPU driver" in line
+    assert any(l.split()[1:2] == ["cvfp"] for l in out.stdout.splitlines())
+    # the others still run
+    out = run_cli(["method=vfp", "task.shape=Angle", "method.degree=2", "figures=false",
+                   "timeout_s=0", f"output_root={tmp_path / 'out'}"], cwd=REPO)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
 def test_unknown_names_and_bad_types_are_config_errors():
     from lfdbench.errors import ConfigError, UnknownPluginError
 
     with pytest.raises(UnknownPluginError, match="unknown method 'nope'"):
         registry.make("method", "nope")
+    with pytest.raises(UnknownPluginError, match="unknown method 'cvpf'; did you mean 'cvfp'"):
+        registry.make("method", "cvpf")
     with pytest.raises(UnknownPluginError, match="unknown task"):
         registry.make("task", "nope")
+    with pytest.raises(UnknownPluginError, match="no parameter.*'degre'.*did you mean 'degree'"):
+        registry.make("method", "cvfp", {"degre": 3})
     with pytest.raises(ConfigError, match="task.horizon_factor must be a number"):
         registry.make("task", "lasa", {"horizon_factor": "long"})
-    with pytest.raises(ConfigError, match="task.train must be a list"):
+    with pytest.raises(ConfigError, match="task.train must be a non-empty list of demonstration numbers"):
         registry.make("task", "lasa", {"train": 3})
 
 
 def _group_options(group):
-    return sorted(p.stem for p in (REPO / "conf" / group).glob("*.yaml"))
+    register_plugin_configs()
+    return sorted(registry.loadable(group))
 
 
-@pytest.mark.parametrize("method", _group_options("method"))
-@pytest.mark.parametrize("task", _group_options("task"))
+@pytest.mark.parametrize("method", BUILTIN_METHODS)
+@pytest.mark.parametrize("task", BUILTIN_TASKS)
 def test_every_method_task_config_composes(method, task):
+    register_plugin_configs()
     with initialize_config_module("lfdbench.conf", version_base="1.3"):
         cfg = compose("config", overrides=[f"method={method}", f"task={task}"])
     assert cfg.method.name == method and cfg.task.name == task
-    cls = registry.get_class("method", method)
-    assert set(cfg.method) - {"name"} == set(cls._param_names())
-    tcls = registry.get_class("task", task)
-    from omegaconf import OmegaConf
-
-    task_params = OmegaConf.to_container(cfg.task, resolve=True)
-    task_params.pop("name")
-    registry.make("task", task, task_params)
-    method_params = OmegaConf.to_container(cfg.method, resolve=True)
-    method_params.pop("name")
-    registry.check_param_types(cls, method_params, prefix="method")
-    assert tcls.name == task
+    for kind, name in (("method", method), ("task", task)):
+        params = OmegaConf.to_container(cfg[kind], resolve=True)
+        params.pop("name")
+        registry.make(kind, name, params)
 
 
-@pytest.mark.parametrize("experiment", _group_options("experiment"))
+def test_configs_are_the_constructors_defaults_and_cannot_drift():
+    """Every default lives in the constructor: no method/task YAML exists to drift, and the
+    composed config of every plugin equals its signature's defaults."""
+    assert not list((REPO / "conf").glob("method/*.yaml"))
+    assert not list((REPO / "conf").glob("task/*.yaml"))
+    register_plugin_configs()
+    for kind in ("method", "task"):
+        for name, cls in registry.loadable(kind).items():
+            with initialize_config_module("lfdbench.conf", version_base="1.3"):
+                cfg = compose("config", overrides=[f"{kind}={name}"])
+            node = OmegaConf.to_container(cfg[kind], resolve=True)
+            assert node.pop("name") == name
+            sig = inspect.signature(cls.__init__)
+            expected = {k: p.default for k, p in sig.parameters.items() if k != "self"}
+            expected = {k: list(v) if isinstance(v, tuple) else v for k, v in expected.items()}
+            assert node == expected, (kind, name)
+
+
+@pytest.mark.parametrize("experiment", sorted(p.stem for p in (REPO / "conf" / "experiment").glob("*.yaml")))
 def test_every_experiment_composes(experiment):
+    register_plugin_configs()
     with initialize_config_module("lfdbench.conf", version_base="1.3"):
         cfg = compose("config", overrides=[f"+experiment={experiment}"], return_hydra_config=True)
     assert cfg.name == experiment.removesuffix("_vfp")
 
 
-def test_config_groups_mirror_plugin_folders():
-    assert _group_options("method") == BUILTIN_METHODS
-    tasks = sorted(p.stem for p in (REPO / "tasks").glob("[!_]*.py"))
-    assert _group_options("task") == tasks
+def test_config_groups_mirror_the_registry(toy_plugin):
+    assert set(BUILTIN_METHODS) | {"toy_linear", "toy_faulty"} <= set(_group_options("method"))
+    assert set(BUILTIN_TASKS) <= set(_group_options("task"))
+
+
+def _table(path: Path) -> list[list[str]]:
+    return list(csv.reader(path.open()))
+
+
+def test_third_party_method_and_task_sweep_beside_builtins(toy_plugin, toy_task, tmp_path):
+    """A method package and a task package, each installed on its own, run in one sweep with
+    built-in methods (picked by glob, which sees entry points), and the tables label them
+    with their own display names and units."""
+    out = run_cli(["-m", "method=glob(toy_*)", "task=toy_spiral", "figures=false", "name=globbed",
+                   f"output_root={tmp_path}"], cwd=REPO)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert {json.loads(p.read_text())["method"]["name"] for p in (tmp_path / "globbed").glob("*/run.json")} \
+        == {"toy_linear", "toy_faulty"}
+    out = run_cli(["-m", "method=toy_linear,vfp,dmp", "task=toy_spiral", "task.turn=slow,fast",
+                   "figures=false", "name=mixed2", f"output_root={tmp_path}"], cwd=REPO)
+    assert out.returncode == 0, out.stdout + out.stderr
+    sweep = tmp_path / "mixed2"
+    records = [json.loads(p.read_text()) for p in sweep.glob("*/run.json")]
+    assert len(records) == 6 and all(r["status"] == "ok" for r in records), \
+        [(r["job_id"], r.get("error")) for r in records]
+    md = (sweep / "table1_toy_spiral_slow-v1.md").read_text()
+    header = md.splitlines()[md.splitlines().index(next(l for l in md.splitlines()
+                                                         if l.startswith("| metric")))]
+    assert header.split("|")[2:5] == [" DMP ", " VF-P ", " Toy linear "], header
+    assert "| PathError (m) |" in md and "| Reached |" in md and "Toy task: positions in metres." in md
+    assert "mm" not in md and "GridDTWD" not in md
+    variants = (sweep / "variants_toy_spiral.md").read_text()
+    assert "## PathError (m)" in variants and "Toy linear" in variants

@@ -96,7 +96,8 @@ def test_timeout_and_crash_are_recorded(toy_plugin, tmp_path):
 def test_single_run_errors_are_one_clear_line(toy_plugin, tmp_path):
     out = run_cli(["method=toy_faulty", "task.shape=Angel", f"output_root={tmp_path}"], cwd=tmp_path)
     assert out.returncode == 2
-    assert "unknown LASA shape 'Angel'" in out.stdout and "Traceback" not in out.stdout + out.stderr
+    assert "got 'Angel'; did you mean 'Angle'?" in out.stdout
+    assert "Traceback" not in out.stdout + out.stderr
     out = run_cli(["method=toy_faulty", "method.rate=fast", f"output_root={tmp_path}"], cwd=tmp_path)
     assert out.returncode == 2 and "method.rate must be a number" in out.stdout
     out = run_cli(["method=does_not_exist"], cwd=tmp_path)

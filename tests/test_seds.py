@@ -1,18 +1,14 @@
-"""SEDS plugin (methods/seds.py): stability conditions, convergence on Angle, gradients, contract."""
-
-from pathlib import Path
+"""SEDS (methods/gmr/seds.py): stability conditions, convergence on Angle, gradients, contract."""
 
 import numpy as np
 import pytest
-import yaml
 
 import lfdbench
 from lfdbench import ConfigError, Demonstration, InvalidDemonstrationError, registry
-from lfdbench.methods import seds as seds_module
-from lfdbench.methods.seds import SEDS
+from lfdbench.configs import config_node
+from lfdbench.methods.gmr import SEDS
+from lfdbench.methods.gmr import seds as seds_module
 from lfdbench.tasks.lasa import LASA
-
-CONF = Path(__file__).resolve().parents[1] / "conf" / "method" / "seds.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +91,22 @@ def test_predict_is_vectorised_and_finite(fitted):
     assert np.allclose(batch, rows)
     far = fitted.predict(np.array([[1e8, -1e8], [-1e12, 3.0]]))
     assert np.all(np.isfinite(far))
+
+
+def test_predict_is_the_mixture_of_linear_systems(fitted):
+    """predict (the GMR evaluator CLF-DM shares) is sum_k h_k(x) A_k x, and 0 at the goal."""
+    from scipy.stats import multivariate_normal
+
+    d = fitted.n_dims_
+    rng = np.random.default_rng(2)
+    X = np.vstack([rng.uniform(-80, 40, size=(300, d)), rng.normal(scale=1e-3, size=(20, d))])
+    dens = np.stack([p * multivariate_normal(m[:d], c[:d, :d]).pdf(X) for p, m, c in
+                     zip(fitted.priors_, fitted.means_, fitted.covariances_)], axis=1)
+    h = dens / dens.sum(axis=1, keepdims=True)
+    ref = np.einsum("nk,kij,nj->ni", h, fitted.A_, X)
+    rel = np.linalg.norm(fitted.predict(X) - ref, axis=1) / np.linalg.norm(ref, axis=1)
+    assert rel.max() < 1e-12, rel.max()
+    assert np.array_equal(fitted.predict(np.zeros((1, d))), np.zeros((1, d)))
 
 
 @pytest.mark.parametrize("objective", ["mse", "likelihood"])
@@ -188,8 +200,8 @@ def test_same_seed_same_model(angle):
     assert np.allclose(a.A_, b.A_) and np.allclose(a.means_, b.means_)
 
 
-def test_config_file_matches_constructor():
-    cfg = yaml.safe_load(CONF.read_text())
+def test_generated_config_matches_constructor():
+    cfg = config_node("method", SEDS)
     assert cfg.pop("name") == "seds"
     model = registry.make("method", "seds", cfg)
     assert model.get_params() == SEDS().get_params()

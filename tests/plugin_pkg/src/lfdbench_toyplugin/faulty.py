@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 
-from lfdbench import FitFailed, Method
+from lfdbench import FitFailed, Interval, Method, Options
 
 
 class ToyFaulty(Method):
@@ -19,6 +19,11 @@ class ToyFaulty(Method):
 
     name = "toy_faulty"
     version = "0.3.0"
+    param_constraints = {
+        "mode": Options(["ok", "raise", "fitfailed", "nanfield", "diverge", "hang", "crash"]),
+        "rate": Interval(float, 0, None, closed="neither"),
+        "hang_s": Interval(float, 0, None),
+    }
     reference = "none (test plugin)"
 
     def __init__(self, mode="ok", rate=1.0, hang_s=60.0):

@@ -2,15 +2,16 @@
 
 import numpy as np
 
-from lfdbench import Method
-from lfdbench.demos import validate_demos
+from lfdbench import Interval, Method, validate_demos
 
 
 class ToyLinear(Method):
     """Linear field x' = A x fitted by ridge least squares on all samples."""
 
     name = "toy_linear"
+    display_name = "Toy linear"
     version = "0.3.0"
+    param_constraints = {"ridge": Interval(float, 0, None)}
     reference = "none (test plugin)"
 
     def __init__(self, ridge=0.0):

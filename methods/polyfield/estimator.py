@@ -1,0 +1,421 @@
+"""The VF-P and CVF-P estimators: one polynomial field, fitted with or without contraction.
+
+El Khadir, Varley and Sindhwani, "Teleoperator Imitation with Continuous-time
+Safety" (RSS 2019), Sections III-IV. :class:`PolynomialVectorField` fits
+``f(x) = L g(x / L)`` (:mod:`.field`) to piecewise-polynomial paths of the
+demonstrations (:mod:`.paths`) by the loss of :mod:`.loss`:
+
+- :class:`VFP` is it with the constraint off: least squares on the loss factor;
+- :class:`CVFP` adds ``-sym(M J_f(x_p(t))) - tau M`` positive semidefinite on
+  every demonstration path, which on an interval is exactly a sum-of-squares
+  condition (Dette-Studden), solved as the conic program of :mod:`.sos` and
+  checked independently of the solver (:mod:`.certificate`).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, ClassVar, Sequence
+
+import numpy as np
+
+from lfdbench import (Boolean, Check, ConfigError, Demonstration, FitFailed, Interval, Mapping,
+                      Method, Options, String, validate_demos)
+
+from . import sos
+from .basis import MonomialBasis
+from .certificate import (RATE_TOLERANCE, TUBE_POINTS_PER_PATH, check_interval_certificate,
+                          contraction_certificate)
+from .contraction import contraction_maps, contraction_matrices, path_degree_bound
+from .field import PolynomialField
+from .loss import WHITENING_FLOOR, QuadraticLoss
+from .paths import MAX_PIECES, fit_demo_path
+
+
+def _symmetric_positive_definite(value) -> bool:
+    M = np.asarray(value, dtype=float)
+    return (M.ndim == 2 and M.shape[0] == M.shape[1] and bool(np.all(np.isfinite(M)))
+            and np.allclose(M, M.T) and np.linalg.eigvalsh(M)[0] > 0)
+
+
+#: the parameters VF-P and CVF-P share
+PATH_AND_FIELD_CONSTRAINTS = {
+    "degree": Interval(int, 0, None),
+    "path_degree": Interval(int, 1, None),
+    "path_pieces": [None, Interval(int, 1, None)],
+    "path_tol": Interval(float, 0, None, closed="neither"),
+    "goal_equilibrium": Boolean(),
+    "ridge": Interval(float, 0, None),
+}
+
+
+class PolynomialVectorField(Method):
+    """A polynomial field fitted to piecewise-polynomial paths; CVF-P if ``contracting``.
+
+    Subclasses list their parameters in ``__init__``; those this base reads
+    and a subclass may lack (``tau``, ``metric``, ``solver``, ...) have the
+    VF-P meaning of "no constraint".
+    """
+
+    contracting: ClassVar[bool] = False
+    reference = ("A. El Khadir, J. Varley, V. Sindhwani, 'Teleoperator Imitation with "
+                 "Continuous-time Safety', RSS 2019")
+
+    # -- parameters -------------------------------------------------------
+    def validate_params(self) -> "PolynomialVectorField":
+        """The declared constraints, then those that tie parameters together."""
+        super().validate_params()
+        if self.degree == 0 and self.goal_equilibrium:
+            raise ConfigError("method.degree must be >= 1 when goal_equilibrium is true "
+                              "(degree 0 leaves no coefficients: f = 0), got 0")
+        if self.contracting:
+            sos.resolve_solver(self.solver, self.formulation)  # installed, and in that formulation
+        return self
+
+    def _tau(self) -> float:
+        return float(getattr(self, "tau", 0.0)) if self.contracting else 0.0
+
+    def _metric(self, n: int) -> np.ndarray:
+        M = getattr(self, "metric", None)
+        if M is None:
+            return np.eye(n)
+        M = np.array(M, dtype=float)
+        if M.shape != (n, n):
+            raise ConfigError(f"method.metric must be a {n}x{n} matrix for {n}-D "
+                              f"demonstrations, got shape {M.shape}")
+        return M
+
+    # -- fitting ----------------------------------------------------------
+    def fit(self, demos: Sequence[Demonstration]) -> "PolynomialVectorField":
+        """Fit the field; raise :class:`lfdbench.errors.FitFailed` if the solve fails.
+
+        Parameters
+        ----------
+        demos : sequence of Demonstration
+            ``t`` (n_steps,), ``x``, ``xdot`` (n_steps, n_dims), in data units.
+        """
+        t_start = time.perf_counter()
+        self.validate_params()
+        demos = validate_demos(demos)
+        n = demos[0].n_dims
+        metric, tau = self._metric(n), self._tau()
+        # uniform scale to unit extent: conditioning only, undone in predict (J is invariant)
+        scale = float(max(np.abs(d.x).max() for d in demos)) or 1.0
+        tol = self.path_tol * scale
+        fitted = [fit_demo_path(d, self.path_degree, self.path_pieces, tol) for d in demos]
+        paths = [p for p, _ in fitted]
+        scaled = [p.scaled(1.0 / scale) for p in paths]
+        basis = MonomialBasis.of_degree(n, self.degree, include_constant=not self.goal_equilibrium)
+        data_loss = QuadraticLoss.from_paths(basis, scaled)
+        loss = data_loss.with_ridge(self.ridge)
+        t_setup = time.perf_counter()
+        info: dict[str, Any] = {
+            "scale": scale, "n_terms": basis.n_terms, "n_coefficients": basis.n_terms * n,
+            "paths": [i for _, i in fitted],
+            "path_max_error": max(i["max_error"] for _, i in fitted),
+            "n_pieces": int(sum(p.n_pieces for p in paths)), "loss_quadrature_nodes": loss.n_nodes}
+        self.fit_info_ = info
+        grams = None
+        if self.contracting:
+            coef, grams, solve_info = self._solve_sos(basis, scaled, loss, metric,
+                                                      (1.0 + self.tau_margin) * tau)
+        else:
+            t0 = time.perf_counter()
+            coef, solve_info = loss.least_squares()
+            solve_info.update(status="optimal", solve_s=time.perf_counter() - t0)
+        info["solve"] = solve_info
+        t_solved = time.perf_counter()
+        field = PolynomialField(basis.exponents, coef, scale)
+        sq = data_loss.value(coef) * scale ** 2  # mm^2/s on LASA; without the ridge term
+        info.update(loss=sq, rms_velocity_error_path=float(np.sqrt(sq / loss.duration)),
+                    coef_max_abs=float(np.abs(coef).max()))
+        self.field_ = field
+        self.paths_ = paths
+        self.metric_ = metric
+        self.grams_ = grams
+        info["certificate"] = self.certify(demos)
+        t_end = time.perf_counter()
+        info["times"] = {"setup_s": t_setup - t_start, "solve_s": t_solved - t_setup,
+                         "certificate_s": t_end - t_solved, "total_s": t_end - t_start}
+        if self.contracting and not info["certificate"]["verified"]:
+            cert = info["certificate"]
+            if solve_info["status"] != "optimal":
+                raise FitFailed("solver_inaccurate",
+                                f"{solve_info['solver']} stopped with status "
+                                f"{solve_info['status']!r} ({solve_info.get('solver_status')}) "
+                                f"after {solve_info.get('iterations')} iterations, and its "
+                                f"solution certifies rate {cert.get('certified_rate')} < tau = "
+                                f"{tau} (max sampled eigenvalue {cert['max_eig_path']:.3g})", info)
+            raise FitFailed("certificate_failed",
+                            f"the solver said {solve_info['status']!r} but the independent check "
+                            f"certifies rate {cert.get('certified_rate')} < tau = {tau} "
+                            f"(max sampled eigenvalue {cert['max_eig_path']:.3g})", info)
+        return self
+
+    def _solve_sos(self, basis, paths, loss, metric, tau):
+        """The SOS program: loss factor + one Dette-Studden constraint per path piece."""
+        n = basis.n_dims
+        name, formulation = sos.resolve_solver(self.solver, self.formulation)
+        form = sos.interval_sos_form(path_degree_bound(self.degree, self.path_degree), n)
+        t0 = time.perf_counter()
+        maps, offset = contraction_maps(basis, paths, metric, tau, form.nodes)
+        T = loss.whitening()
+        maps = maps @ np.kron(T, np.eye(n))
+        P, q, const = loss.transformed(T).conic_objective()
+        program = sos.build_program(P, q, maps, offset, form,
+                                    triangle=sos.SVEC_TRIANGLE.get(name, "upper"),
+                                    loss_constant=const)
+        build_s = time.perf_counter() - t0
+        result = sos.solve_program(program, name, self.solver_options, formulation)
+        info = {**result.info, "build_s": build_s, "sos_degree": form.degree,
+                "sos_form": form.kind, "gram_block_sizes": list(form.block_sizes),
+                **program.size_info()}
+        # An inaccurate solution (an iteration limit) is kept for the independent check: fit
+        # accepts it only if the certificate verifies, and fails it as solver_inaccurate if not.
+        if result.status not in ("optimal", "optimal_inaccurate") or result.x is None:
+            kind = {"infeasible": "infeasible", "infeasible_inaccurate": "infeasible",
+                    "optimal_inaccurate": "solver_inaccurate", "unbounded": "unbounded",
+                    "unbounded_inaccurate": "unbounded", "user_limit": "solver_limit"
+                    }.get(result.status, "solver_error")
+            self.fit_info_["solve"] = info
+            raise FitFailed(kind, f"{name} returned status {result.status!r} "
+                            f"({info.get('solver_status')}) after {info.get('iterations')} "
+                            "iterations", self.fit_info_)
+        coef = T @ result.x[:program.n_coef].reshape(basis.n_terms, n)
+        blocks = sos.unpack_grams(program, result.x)
+        per = len(form.block_sizes)
+        grams = [blocks[i:i + per] for i in range(0, len(blocks), per)]
+        return coef, grams, info
+
+    def certify(self, demos: Sequence[Demonstration], field: PolynomialField | None = None,
+                grams: list | None = None) -> dict:
+        """Check the fitted model's contraction independently of the solver.
+
+        Parameters
+        ----------
+        demos : sequence of Demonstration
+            The training demonstrations (their raw samples are checked too).
+        field, grams : optional
+            Substitutes for ``field_`` and ``grams_`` (e.g. a perturbed solution,
+            to see the check reject it).
+
+        Returns
+        -------
+        dict
+            See :func:`contraction_certificate`; ``verified`` is True only for a
+            contracting model whose SOS certificate holds.
+        """
+        self._check_fitted()
+        field = self.field_ if field is None else field
+        grams = self.grams_ if grams is None else grams
+        metric, tau = self.metric_, self._tau()
+        sos_check, solved = None, tau
+        if self.contracting and grams is not None:
+            # the Gram matrices certify the rate the program asked for
+            solved = (1.0 + self.tau_margin) * tau
+            degree = path_degree_bound(field.degree, max(p.degree for p in self.paths_))
+            form = sos.interval_sos_form(degree, field.n_dims)
+            sos_check = check_interval_certificate(
+                form, grams,
+                lambda u: self._constraint_values(field, self.paths_, metric, solved, u))
+        return contraction_certificate(field, self.paths_, validate_demos(demos), metric, tau,
+                                       required=self.contracting, sos_check=sos_check,
+                                       sos_tau=solved)
+
+    @staticmethod
+    def _constraint_values(field, paths, metric, tau, u):
+        """``-sym(M J_f(x_p(u))) - tau M`` on every piece, from the field: (P, len(u), n, n)."""
+        x = np.concatenate([p.local(u)[0] for p in paths])
+        n = x.shape[-1]
+        J = field.jacobian(x.reshape(-1, n))
+        return -contraction_matrices(J, metric, tau).reshape(x.shape[0], len(u), n, n)
+
+    def _formulation_used(self) -> str:
+        try:
+            return sos.resolve_solver(self.solver, self.formulation)[1]
+        except ConfigError as exc:  # reported by fit; choices() only describes
+            return f"invalid: {exc}"
+
+    # -- using the model --------------------------------------------------
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Velocities ``(N, n_dims)`` at states ``(N, n_dims)``."""
+        self._check_fitted()
+        X = np.atleast_2d(np.asarray(X, float))
+        return self.field_(X)
+
+    def write_figures(self, demos: Sequence[Demonstration], folder) -> list[Path]:
+        """``field.png`` (:func:`.plots.plot_field`) for a 2-D field; none otherwise."""
+        self._check_fitted()
+        if self.field_.n_dims != 2:
+            return []
+        from .plots import plot_field
+
+        return [Path(plot_field(self, demos, Path(folder) / "field.png"))]
+
+    def choices(self) -> dict[str, Any]:
+        info = getattr(self, "fit_info_", {}) or {}
+        out = {
+            "data_scaling": "uniform: x / L with L = max |x_i| over the training samples "
+                            "(time not rescaled; undone in predict)",
+            "scale_L": info.get("scale"),
+            "field_basis": "monomials of degree <= degree, graded order" +
+                           (", no constant term (f(0) = 0)" if self.goal_equilibrium else ""),
+            "goal_equilibrium": bool(self.goal_equilibrium),
+            "path_model": f"least-squares spline of degree {self.path_degree} (scipy "
+                          "make_lsq_spline, continuity C^(degree-1)); each piece in Chebyshev "
+                          "form on u in [-1, 1], t = t_k + h_k (u + 1) / 2 (time not rescaled)",
+            "path_pieces": self.path_pieces if self.path_pieces is not None else
+            "adaptive: halve in time every piece whose max position error exceeds "
+            f"path_tol * L = {self.path_tol} L (at most {MAX_PIECES} pieces)",
+            "path_pieces_used": [p["n_pieces"] for p in info.get("paths", [])] or None,
+            "loss": "sum_i int ||f(x_p(t)) - x_p'(t)||^2 dt by Gauss-Legendre, "
+                    "degree * path_degree + 1 nodes per piece (exact)",
+            "ridge": "none (the paper's loss)" if not self.ridge else
+            f"+ {self.ridge} * total duration * ||C||_F^2 (C in scaled units)",
+        }
+        if self.contracting:
+            out.update({
+                "constraint": "-sym(M J_f(x_p(t))) - tau M SOS on every path piece "
+                              "(Dette-Studden form on u in [-1, 1])",
+                "gram_basis": "kron(Chebyshev T_0..T_m in u, I_n)",
+                "identity_imposed": "at deg + 1 Chebyshev points per piece",
+                "rate_solved_for": f"(1 + {self.tau_margin}) tau; the certificate checks tau",
+                "metric": "identity" if self.metric is None else self.metric,
+                "solver": str(self.solver).upper(),
+                "formulation": self._formulation_used(),
+                "solver_options": {**sos.DEFAULT_OPTIONS.get(str(self.solver).upper(), {}),
+                                   **(self.solver_options or {})},
+                "objective_scaling": "loss / total duration (mean squared velocity error)",
+                "coefficient_whitening": f"C = T Y, T from the SVD of the loss factor, "
+                                         f"singular values floored at {WHITENING_FLOOR} s_max",
+                "certificate_acceptance": f"certified rate >= (1 - {RATE_TOLERANCE}) tau; a "
+                                          "solution the solver calls inaccurate (iteration "
+                                          "limit) is kept only if it passes this check",
+            })
+        else:
+            out["solver"] = "numpy.linalg.lstsq on the loss factor (minimum norm)"
+        out["tube_sampling"] = (f"{TUBE_POINTS_PER_PATH} points per path, 16 directions "
+                                f"(2-D) or 4n, radii geomspace(1e-3, 1, 31) * extent")
+        return out
+
+
+class VFP(PolynomialVectorField):
+    """VF-P: least-squares polynomial vector field (no stability constraint).
+
+    The baseline of El Khadir, Varley and Sindhwani (RSS 2019): the CVF-P
+    estimator with the contraction constraint off, so the loss
+    ``sum_i int ||f(x_p(t)) - x_p'(t)||^2 dt`` is minimised by least squares on
+    the same loss factor (minimum-norm solution where the data leave the field
+    undetermined, as on the paper's Figure 2 circle).
+
+    Parameters
+    ----------
+    degree : int
+        Degree d of the field's polynomials.
+    path_degree : int
+        Degree p of each demonstration's polynomial pieces in time.
+    path_pieces : int or None
+        Pieces per demonstration; None picks the fewest meeting ``path_tol``.
+    path_tol : float
+        Largest position error of the path fit, as a fraction of the data extent.
+    goal_equilibrium : bool
+        Leave out the constant monomial so that ``f(0) = 0`` (the goal).
+    ridge : float
+        Adds ``ridge * T_total * ||C||^2`` (scaled coefficients) to the loss; 0 is
+        the paper's loss. A small value (1e-6) picks, among fields the data
+        hardly distinguish, one with small coefficients (wider contraction tube).
+    """
+
+    name = "vfp"
+    display_name = "VF-P"
+    order = 4
+    version = "1"
+    contracting = False
+    param_constraints = dict(PATH_AND_FIELD_CONSTRAINTS)
+
+    def __init__(self, degree: int = 5, path_degree: int = 1, path_pieces: int | None = None,
+                 path_tol: float = 0.02, goal_equilibrium: bool = True, ridge: float = 0.0):
+        self.degree = degree
+        self.path_degree = path_degree
+        self.path_pieces = path_pieces
+        self.path_tol = path_tol
+        self.goal_equilibrium = goal_equilibrium
+        self.ridge = ridge
+
+
+class CVFP(PolynomialVectorField):
+    """CVF-P: contracting polynomial vector field (defaults: the paper's Table 1).
+
+    The least-squares loss of VF-P subject to ``-sym(M J_f(x_p(t))) - tau M``
+    positive semidefinite on every demonstration path, solved exactly by SOS.
+
+    Parameters
+    ----------
+    degree : int
+        Degree d of the field's polynomials.
+    tau : float
+        Contraction rate in 1/s: ``-sym(M J_f) >= tau M`` along the fitted paths.
+    metric : None or nested list, shape (n_dims, n_dims)
+        Constant symmetric positive definite metric M; None for the identity.
+    solver : str
+        A cvxpy SDP solver: "CLARABEL" (default), "SCS" (the paper's), "MOSEK", ...
+    solver_options : dict or None
+        Solver settings, e.g. ``{"max_iters": 2500}`` for SCS.
+    formulation : {"auto", "direct", "cvxpy"}
+        "direct": the conic data go straight to Clarabel/SCS; "cvxpy": the same
+        data modelled and canonicalised by cvxpy (any solver, e.g. MOSEK);
+        "auto": direct where possible.
+    path_degree : int
+        Degree p of each demonstration's polynomial pieces in time.
+    path_pieces : int or None
+        Pieces per demonstration; None picks the fewest meeting ``path_tol``.
+    path_tol : float
+        Largest position error of the path fit, as a fraction of the data extent.
+    goal_equilibrium : bool
+        Leave out the constant monomial so that ``f(0) = 0`` (the goal).
+    ridge : float
+        Adds ``ridge * T_total * ||C||^2`` (scaled coefficients) to the loss; 0 is
+        the paper's loss. A small value (1e-6) picks, among fields the data
+        hardly distinguish, one with small coefficients (wider contraction tube).
+    tau_margin : float
+        The program asks for rate ``(1 + tau_margin) tau`` while the certificate
+        still checks ``tau``: room for a first-order solver's (SCS) residuals, so
+        that an iteration-limited solution can still be certified. 0 (default)
+        solves for tau itself.
+    """
+
+    name = "cvfp"
+    display_name = "CVF-P"
+    order = 3
+    version = "1"
+    contracting = True
+    param_constraints = {
+        **PATH_AND_FIELD_CONSTRAINTS,
+        "tau": Interval(float, 0, None, closed="neither"),
+        "metric": [None, Check(_symmetric_positive_definite,
+                               "a symmetric positive definite matrix (nested lists)")],
+        # which solvers are installed, and in which formulation, is checked by validate_params
+        "solver": String(),
+        "solver_options": [None, Mapping()],
+        "formulation": Options(sos.FORMULATIONS),
+        "tau_margin": Interval(float, 0, 1, closed="left"),
+    }
+
+    def __init__(self, degree: int = 5, tau: float = 1.0, metric: list | None = None,
+                 solver: str = "CLARABEL", solver_options: dict | None = None,
+                 formulation: str = "auto", path_degree: int = 1, path_pieces: int | None = None,
+                 path_tol: float = 0.02, goal_equilibrium: bool = True, ridge: float = 0.0,
+                 tau_margin: float = 0.0):
+        self.degree = degree
+        self.tau = tau
+        self.metric = metric
+        self.solver = solver
+        self.solver_options = solver_options
+        self.formulation = formulation
+        self.path_degree = path_degree
+        self.path_pieces = path_pieces
+        self.path_tol = path_tol
+        self.goal_equilibrium = goal_equilibrium
+        self.ridge = ridge
+        self.tau_margin = tau_margin

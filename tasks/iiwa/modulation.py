@@ -1,0 +1,155 @@
+"""Additive obstacle modulation of a learned joint-space field (seed paper, Sec. VI).
+
+The seed paper steers a learned field ``f`` around obstacles seen in Cartesian
+space by adding a repulsive field built from a precomputed set-valued map IK
+(Cartesian voxel -> every joint configuration in which some part of the arm
+occupies it; :class:`.ikmap.IKMap`):
+
+    f~(t, x) = f(x) + alpha * h(t, x),
+    h(t, x)  = sum over obstacle points c at time t of
+               sum over j in IK(c) of (x - j) / ||x - j||^r.
+
+Choices made here (the paper leaves them open):
+
+- The obstacle points ``c`` are the map voxels the obstacle occupies; each
+  voxel counts once however many sensed points fall in it. A configuration
+  in several of those voxels counts once per voxel, as the double sum says.
+- The map varies only some joints (``IKMap.sampled``); the others were held
+  fixed while building it, so the map says nothing about them. ``x - j`` and
+  its norm use the sampled joints only, and ``h`` is zero in the others.
+- A term with ``x == j`` (0/0) contributes zero.
+
+``alpha`` only has a meaning together with ``r``, the map's joint grid (its
+density scales the sum) and the voxel size: :meth:`ObstacleModulation.settings`
+publishes them together.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .ikmap import IKMap
+
+
+class ObstacleModulation:
+    """The repulsive term ``alpha * h(t, x)`` for one IK map.
+
+    Parameters
+    ----------
+    ik_map : IKMap
+    alpha : float
+        Strength of the modulation (> 0).
+    r : float
+        Decay exponent: each term has magnitude ``||x - j||^(1 - r)``.
+    """
+
+    def __init__(self, ik_map: IKMap, alpha: float, r: float):
+        self.ik_map = ik_map
+        self.alpha = float(alpha)
+        self.r = float(r)
+        self._dims = np.asarray(ik_map.sampled, np.int64)
+        # how many of the current obstacle voxels each configuration occupies, kept
+        # incrementally: a moving obstacle changes only a few voxels per control step
+        self._counts: np.ndarray | None = None
+        self._voxels = np.empty(0, np.int64)
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None
+
+    # -- obstacle geometry -> voxels -----------------------------------------
+    def voxels_of_points(self, points: np.ndarray) -> np.ndarray:
+        """Distinct map voxels holding the given Cartesian points, shape (n_points, 3) -> (m,)."""
+        v = self.ik_map.voxel_of(np.asarray(points, float))
+        return np.unique(v[v >= 0])
+
+    def voxels_of_ball(self, center: Sequence[float], radius: float) -> np.ndarray:
+        """Map voxels whose centre lies within ``radius`` of ``center`` (a sphere obstacle)."""
+        return self.ik_map.voxels_in_ball(center, radius)
+
+    def obstacle_configurations(self, voxels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distinct configurations of ``IK(voxels)`` and how many of the voxels each occupies.
+
+        Returns
+        -------
+        configs : ndarray, shape (n_distinct, n_sampled_joints)
+            Sampled-joint coordinates only.
+        counts : ndarray, shape (n_distinct,)
+        """
+        voxels = np.sort(np.asarray(voxels, np.int64).ravel())
+        voxels = voxels[voxels >= 0]
+        if len(voxels) > 1:
+            voxels = voxels[np.r_[True, voxels[1:] != voxels[:-1]]]
+        if self._cache is not None and np.array_equal(voxels, self._voxels):
+            return self._cache
+        m = self.ik_map
+        if self._counts is None:
+            self._counts = np.zeros(m.n_configs, np.int32)
+            self._distinct = np.empty(0, np.int64)
+        counts = self._counts
+        entered, left = [], []
+        # a voxel lists each configuration once, so fancy-index increments are exact
+        for v in np.setdiff1d(voxels, self._voxels, assume_unique=True):
+            ids = m.indices[m.indptr[v]:m.indptr[v + 1]]
+            entered.append(ids[counts[ids] == 0])
+            counts[ids] += 1
+        for v in np.setdiff1d(self._voxels, voxels, assume_unique=True):
+            ids = m.indices[m.indptr[v]:m.indptr[v + 1]]
+            counts[ids] -= 1
+            left.append(ids[counts[ids] == 0])
+        distinct = self._distinct
+        if left:
+            distinct = distinct[counts[distinct] > 0]
+        if entered:  # disjoint from distinct and from each other (they had count 0)
+            distinct = np.sort(np.concatenate([distinct] + [e.astype(np.int64) for e in entered]))
+        self._voxels, self._distinct = voxels, distinct
+        configs = np.asarray(m.configs[distinct][:, self._dims], np.float64)
+        self._cache = (configs, counts[distinct].astype(np.float64))
+        return self._cache
+
+    # -- the field -------------------------------------------------------------
+    def repulsion(self, X: np.ndarray, voxels: np.ndarray) -> np.ndarray:
+        """``h(t, X)`` for the obstacle voxels at time t.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_points, n_dims) or (n_dims,)
+        voxels : ndarray of int
+            Flat voxel indices occupied by obstacles (see :meth:`voxels_of_ball`).
+
+        Returns
+        -------
+        ndarray, same shape as X
+        """
+        X = np.asarray(X, float)
+        single = X.ndim == 1
+        X2 = np.atleast_2d(X)
+        out = np.zeros_like(X2)
+        configs, counts = self.obstacle_configurations(voxels)
+        if len(configs):
+            for i, x in enumerate(X2):
+                diff = x[self._dims] - configs  # (n_distinct, n_sampled)
+                dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    scale = np.where(dist > 0, counts / dist ** self.r, 0.0)
+                out[i, self._dims] = scale @ diff
+        return out[0] if single else out
+
+    def __call__(self, velocity: np.ndarray, X: np.ndarray, voxels: np.ndarray) -> np.ndarray:
+        """The modulated velocity ``f(x) + alpha h(t, x)`` given ``velocity = f(x)``."""
+        return np.asarray(velocity, float) + self.alpha * self.repulsion(X, voxels)
+
+    def modulated(self, field: Callable[[np.ndarray], np.ndarray],
+                  voxels_at: Callable[[float], np.ndarray]) -> Callable[[float, np.ndarray], np.ndarray]:
+        """``f~(t, X)`` for a field ``f(X)`` (e.g. ``model.predict``) and obstacle voxels over time."""
+        def f_tilde(t: float, X: np.ndarray) -> np.ndarray:
+            X = np.atleast_2d(np.asarray(X, float))
+            return self(field(X), X, voxels_at(t))
+        return f_tilde
+
+    def settings(self) -> dict:
+        """alpha, r and the map they refer to (JSON-serialisable)."""
+        info = self.ik_map.info
+        return {"alpha": self.alpha, "r": self.r, "voxel_size": self.ik_map.voxel_size,
+                "sampled_joints_1based": [int(j) + 1 for j in self._dims],
+                "grid": info.get("grid"), "map_key": info.get("key"),
+                "links": info.get("links")}

@@ -1,0 +1,1 @@
+"""A third-party task for lfdbench's tests: spirals into the origin, in metres."""
