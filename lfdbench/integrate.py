@@ -1,11 +1,13 @@
 """The rollout engine shared by every field-based method.
 
 ``integrate_field`` integrates x' = f(x) for a batch of starts at once
-(one vectorised call of ``f`` per solver stage), stops each start at the goal
-ball, and bounds divergence: a start whose state leaves the bound or whose
-velocity is not finite is frozen, marked and dropped from the batch, so a
-diverging rollout ends and never crashes the evaluation. A start that stalls
-the explicit solver (a stiff layer) is integrated from there on by implicit BDF,
+(one vectorised call of ``f`` per solver stage), stepping scipy's solver by
+hand and reading the output times from each accepted step's dense output. Each
+start stops at the goal ball; a start that leaves the bound or whose velocity
+is not finite ends at the last state it reached inside and leaves the batch,
+so a diverging rollout ends and never crashes the evaluation (protocol 1.1:
+every sample reached before is kept). A start that stalls the explicit solver
+(a stiff layer) is integrated from its last accepted state on by implicit BDF,
 and its trajectory records it.
 """
 
@@ -16,7 +18,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 from scipy.sparse import block_diag
 
 from .errors import ConfigError
@@ -24,7 +26,7 @@ from .errors import ConfigError
 #: statuses a trajectory can end with
 STATUSES = ("horizon", "goal", "diverged", "nonfinite", "solver_failed")
 #: what integrates a start once the adaptive solver stalls on it
-FALLBACKS = ("bdf", "none")
+FALLBACKS = ("bdf", "radau", "none")
 
 
 @dataclass(frozen=True)
@@ -39,26 +41,32 @@ class IntegratorSettings:
     method: str = "RK45"
     rtol: float = 1e-6
     atol: float = 1e-6
-    #: number of windows the horizon is split into; after each window, finished
-    #: starts leave the batch
+    #: number of windows the horizon is split into: the unit of the evaluation budgets below
+    #: (finished starts leave the batch at once, and no window's samples are ever dropped)
     windows: int = 30
     #: field evaluations one window may take before the explicit solver counts as stalled on
     #: a start (a stiff or blowing-up field can otherwise need millions); the start then goes
     #: to the fallback
     max_evals: int = 2000
-    #: what to do with a start whose adaptive solve stalls: ``"bdf"`` integrates it from that
-    #: window on by scipy's implicit BDF at the same tolerances (a stiff layer, such as the
-    #: thin region where a corrected field turns, is what stalls an explicit solver), recorded
-    #: in the trajectory; ``"none"`` stops it as ``solver_failed``
+    #: what to do with a start whose adaptive solve stalls or fails: ``"bdf"`` integrates it
+    #: from its last accepted state on by scipy's implicit BDF (``"radau"``: Radau IIA) at the
+    #: tolerances times ``fallback_tol_factor`` (a stiff layer, such as the thin region where
+    #: a corrected field turns, is what stalls an explicit solver), recorded in the
+    #: trajectory; ``"none"`` stops it there as ``solver_failed``
     fallback: str = "bdf"
     #: field evaluations a window may take in the fallback before the start is stopped as
-    #: ``solver_failed``
+    #: ``solver_failed`` (at the last state the fallback reached)
     fallback_max_evals: int = 10000
+    #: the fallback runs at ``rtol`` and ``atol`` times this factor. BDF's error control is
+    #: loose in the fast transients that stall the explicit solver: on VF-P Angle demo 5
+    #: (speeds ~1e6 mm/s) BDF at 1e-6 lags the tight solution by 4.7 mm (1.4 %) on one
+    #: sample, at 1e-9 by 0.008 mm (error ~ tolerance, so not a handover effect)
+    fallback_tol_factor: float = 1e-3
 
     def __post_init__(self):
         if self.method not in ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA"):
             raise ConfigError(f"integrator.method: unknown scipy method {self.method!r}")
-        for key in ("rtol", "atol"):
+        for key in ("rtol", "atol", "fallback_tol_factor"):
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not v > 0:
                 raise ConfigError(f"integrator.{key} must be a positive number, got {v!r}")
@@ -70,7 +78,7 @@ class IntegratorSettings:
                 raise ConfigError(f"integrator.{key} must be a positive integer, got {v!r}")
 
     def as_dict(self) -> dict:
-        return {"library": "scipy.integrate.solve_ivp", **asdict(self)}
+        return {"library": "scipy.integrate (OdeSolver, stepped by lfdbench)", **asdict(self)}
 
 
 @dataclass
@@ -155,6 +163,16 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
                     settings: IntegratorSettings | None = None) -> list[Trajectory]:
     """Integrate x' = f(x) from a batch of starts.
 
+    The solver is stepped by hand (scipy's ``OdeSolver`` interface) on the whole
+    batch, one vectorised call of ``f`` per stage; after every accepted step the
+    output times inside it are read from the step's dense output. A start that
+    reaches the goal ball, leaves the bound or meets a non-finite velocity ends
+    there and leaves the batch: every sample it reached before is kept (protocol
+    1.1: a failed step or window discards nothing already integrated). A start on
+    which the explicit solver stalls or fails goes on from its last accepted
+    state by the implicit fallback; if that gives up too, the start ends at the
+    last state the fallback reached, as ``"solver_failed"``.
+
     Parameters
     ----------
     f : callable
@@ -172,7 +190,11 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
 
     Returns
     -------
-    list of Trajectory, one per start, in order.
+    list of Trajectory, one per start, in order. A start that stopped early
+    (``failed``) has ``info["t_end"]`` and ``info["x_end"]``: the time (relative to
+    ``t[0]``) and state of the last state the integrator reached inside the bound,
+    which may lie between output times (the samples themselves are all at output
+    times).
     """
     settings = settings or IntegratorSettings()
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
@@ -181,43 +203,12 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
         raise ValueError("rollout times must be a strictly increasing array of at least 2 samples")
     n_starts, n_dims = x0.shape
     goal = np.zeros(n_dims) if goal is None else np.asarray(goal, float)
-    bound_ = math.inf if bound is None else float(bound)
-
-    xs = np.full((n_starts, len(t), n_dims), np.nan)
-    xs[:, 0] = x0
-    end = np.full(n_starts, len(t))  # number of valid samples per start
-    status = np.array(["horizon"] * n_starts, dtype=object)
-    messages = [""] * n_starts
-    active = np.ones(n_starts, bool)
-    fallbacks = np.zeros(n_starts, int)  # windows integrated by the stiff (BDF) fallback
-
-    def settle(i: int, a: int, b: int) -> bool:
-        """Check samples a..b-1 of start i at once; True if it finished there."""
-        seg = xs[i, a:b]
-        finite = np.all(np.isfinite(seg), axis=1)
-        norm = np.linalg.norm(np.where(finite[:, None], seg, 0.0), axis=1)
-        bad = ~finite | (norm > bound_)
-        k_bad = int(np.argmax(bad)) if bad.any() else b - a
-        if goal_radius is not None:
-            inside = np.linalg.norm(np.where(finite[:, None], seg - goal, np.inf), axis=1) <= goal_radius
-            inside[k_bad:] = False
-            if inside.any():
-                status[i], end[i] = "goal", a + int(np.argmax(inside)) + 1
-                return True
-        if k_bad < b - a:
-            k = a + k_bad
-            end[i] = max(k, 1)  # drop the offending sample; keep at least the start
-            if not finite[k_bad]:
-                status[i], messages[i] = "nonfinite", f"state not finite at t={t[k]:.4g}"
-            else:
-                status[i] = "diverged"
-                messages[i] = f"|x| exceeded the bound {bound_:.4g} at t={t[k]:.4g}"
-            return True
-        return False
-
+    st = _State(t, n_starts, n_dims, goal, goal_radius,
+                math.inf if bound is None else float(bound))
+    st.xs[:, 0] = x0
+    st.x_end[:] = x0
     for i in range(n_starts):
-        if settle(i, 0, 1):
-            active[i] = False
+        st.check_start(i)
 
     edges = np.unique(np.linspace(0, len(t) - 1, settings.windows + 1).round().astype(int))
     # A start whose adaptive solve stalls once stays with the stiff fallback for the rest of its
@@ -225,123 +216,253 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
     # detecting that costs max_evals evaluations each time.
     stiff = np.zeros(n_starts, bool)
     stiff_from = np.full(n_starts, np.nan)
+    fallbacks = np.zeros(n_starts, int)  # windows integrated (partly) by the stiff fallback
+    fb_method = {"bdf": "BDF", "radau": "Radau"}.get(settings.fallback)
+    fb_tol = settings.fallback_tol_factor
     for a, b in zip(edges[:-1], edges[1:]):
-        if not active.any():
+        if not st.active.any():
             break
-        stalled = []
-        for ok, sub, ys, msg in _solve_window(f, xs, np.flatnonzero(active & ~stiff), t, a, b,
-                                              bound_, settings, settings.method,
-                                              settings.max_evals):
-            if not ok and settings.fallback != "none":
-                stalled.extend(sub)
-            elif not ok:
-                for i in sub:
-                    status[i], end[i], messages[i] = "solver_failed", a + 1, msg
-                    active[i] = False
+        rows = np.flatnonzero(st.active & ~stiff)
+        gave_up = _run_group(f, st, rows, t[a], st.xs[rows, a], b, settings.method,
+                             settings.max_evals, settings.rtol, settings.atol)
+        handover = []
+        for i, t_at, y_at, msg in gave_up:
+            if fb_method is None:
+                st.stop(i, "solver_failed", t_at, y_at, msg)
             else:
-                xs[sub, a + 1:b + 1] = ys
-        if stalled:
-            stiff[stalled] = True
-            stiff_from[stalled] = t[a]
-        for ok, sub, ys, msg in _solve_window(f, xs, np.flatnonzero(active & stiff), t, a, b,
-                                              bound_, settings, "BDF",
-                                              settings.fallback_max_evals):
-            fallbacks[sub] += 1
-            if ok:
-                xs[sub, a + 1:b + 1] = ys
-                continue
-            for i in sub:
-                status[i], end[i], active[i] = "solver_failed", a + 1, False
-                messages[i] = f"{msg} (BDF, after the adaptive {settings.method} stalled)"
-        for i in np.flatnonzero(active):
-            if settle(i, a + 1, b + 1):
-                active[i] = False
-        # A non-finite velocity freezes a start inside the bound; catch it here.
-        still = np.flatnonzero(active)
-        if still.size:
-            with np.errstate(all="ignore"):
-                v_end = np.asarray(f(xs[still, b]), float).reshape(len(still), n_dims)
-            for j in np.flatnonzero(~np.all(np.isfinite(v_end), axis=1)):
-                i = still[j]
-                status[i], end[i], active[i] = "nonfinite", b + 1, False
-                messages[i] = f"velocity not finite by t={t[b]:.4g}"
+                stiff[i], stiff_from[i] = True, t_at
+                handover.append((i, t_at, y_at))
+        # starts that stalled in this window go on from their own last accepted state
+        jobs = [([i], t_at, y_at[None]) for i, t_at, y_at in handover]
+        old = np.flatnonzero(st.active & stiff & ~np.isin(np.arange(n_starts), [h[0] for h in handover]))
+        if old.size:
+            jobs.append((old, t[a], st.xs[old, a]))
+        for rows_fb, t0, y0 in jobs:
+            fallbacks[rows_fb] += 1
+            for i, t_at, y_at, msg in _run_group(
+                    f, st, np.asarray(rows_fb), t0, y0, b, fb_method, settings.fallback_max_evals,
+                    settings.rtol * fb_tol, settings.atol * fb_tol):
+                st.stop(i, "solver_failed", t_at, y_at,
+                        f"{msg} ({fb_method}, after the adaptive {settings.method} stalled)")
 
     out = []
     for i in range(n_starts):
-        k = int(end[i])
-        xi = xs[i, :k]
+        k = int(st.n_kept[i])
+        xi = st.xs[i, :k]
         with np.errstate(all="ignore"):
-            vi = np.asarray(f(xi), float) if k else np.empty((0, n_dims))
-        t_goal = float(t[k - 1] - t[0]) if status[i] == "goal" else None
-        info, msg = {}, messages[i]
+            vi = np.asarray(f(xi), float).reshape(k, n_dims) if k else np.empty((0, n_dims))
+        t_goal = float(t[k - 1] - t[0]) if st.status[i] == "goal" else None
+        info, msg = {}, st.messages[i]
+        if st.status[i] in ("diverged", "nonfinite", "solver_failed"):
+            info["t_end"] = float(st.t_end[i] - t[0])
+            info["x_end"] = [float(v) for v in st.x_end[i]]
+            info["samples_kept"] = k
         if fallbacks[i]:
             info["fallback_windows"] = int(fallbacks[i])
             info["fallback_from_t"] = float(stiff_from[i] - t[0])
             note = (f"{settings.method} stalled at t={stiff_from[i] - t[0]:.4g}; integrated from "
-                    f"there by BDF (implicit, same tolerances; {fallbacks[i]} window(s))")
+                    f"there by {fb_method} (implicit, tolerances x{fb_tol:g}; "
+                    f"{fallbacks[i]} window(s))")
             msg = f"{msg}; {note}" if msg else note
-        out.append(Trajectory(t[:k].copy(), xi.copy(), vi, str(status[i]), t_goal, msg, info))
+        out.append(Trajectory(t[:k].copy(), xi.copy(), vi, str(st.status[i]), t_goal, msg, info))
     return out
 
 
-def _solve_window(f, xs, idx, t, a, b, bound, settings, method, budget):
-    """Integrate the starts ``idx`` from t[a] to t[b] with scipy's ``method``, stopping a
-    solve that takes more than ``budget`` field evaluations.
+class _State:
+    """Samples and end records of every start of one ``integrate_field`` call."""
 
-    Yields ``(ok, starts, states (len(starts), b - a, n_dims), message)``. If
-    the batch solve fails, each start is retried alone so one bad start cannot
-    take the others down. For an implicit method the batch's Jacobian is
-    declared block diagonal (starts do not interact), so its finite
-    differences cost ``n_dims`` field calls whatever the batch size.
+    def __init__(self, t, n_starts, n_dims, goal, goal_radius, bound):
+        self.t, self.goal, self.goal_radius, self.bound = t, goal, goal_radius, bound
+        self.xs = np.full((n_starts, len(t), n_dims), np.nan)
+        self.n_kept = np.ones(n_starts, int)  # samples 0..n_kept-1 are valid
+        self.status = np.array(["horizon"] * n_starts, dtype=object)
+        self.messages = [""] * n_starts
+        self.active = np.ones(n_starts, bool)
+        self.t_end = np.full(n_starts, t[0])
+        self.x_end = np.full((n_starts, n_dims), np.nan)
+
+    def stop(self, i, status, t_at, y_at, message):
+        self.status[i], self.messages[i], self.active[i] = status, message, False
+        self.t_end[i], self.x_end[i] = t_at, y_at
+
+    def check_start(self, i):
+        x = self.xs[i, 0]
+        if not np.all(np.isfinite(x)):
+            self.stop(i, "nonfinite", self.t[0], x, f"state not finite at t={self.t[0]:.4g}")
+        elif not np.linalg.norm(x) <= self.bound:
+            self.stop(i, "diverged", self.t[0], x,
+                      f"|x| exceeded the bound {self.bound:.4g} at t={self.t[0]:.4g}")
+        elif self.goal_radius is not None and np.linalg.norm(x - self.goal) <= self.goal_radius:
+            self.status[i], self.active[i] = "goal", False
+
+    def take_step(self, rows, t_old, y_old, t_new, y_new, dense, hit, j0, j1):
+        """Record one accepted step of the batch ``rows``; return the mask of rows that ended.
+
+        ``hit`` marks rows whose velocity was not finite somewhere in the step (their
+        step is not a solution): they end at the step's start.
+        """
+        t = self.t
+        k, d = y_old.shape
+        ended = np.zeros(k, bool)
+        m = j1 - j0
+        if m > 0:
+            if t[j1 - 1] == t_new:
+                S = np.concatenate([dense(t[j0:j1 - 1]).reshape(k, d, m - 1),
+                                    y_new[:, :, None]], axis=2) if m > 1 else y_new[:, :, None]
+            else:
+                S = dense(t[j0:j1]).reshape(k, d, m)
+            S = S.transpose(0, 2, 1)  # (k, m, d)
+            finite = np.all(np.isfinite(S), axis=2)
+            with np.errstate(all="ignore"):
+                ok = finite & (np.linalg.norm(np.where(finite[..., None], S, 0.0), axis=2)
+                               <= self.bound)
+        else:
+            S = np.empty((k, 0, d))
+            ok = np.ones((k, 0), bool)
+        end_finite = np.all(np.isfinite(y_new), axis=1)
+        with np.errstate(all="ignore"):
+            end_ok = end_finite & (np.linalg.norm(np.where(end_finite[:, None], y_new, 0.0),
+                                                  axis=1) <= self.bound)
+        for r in range(k):
+            i = rows[r]
+            if hit[r]:
+                self.stop(i, "nonfinite", t_old, y_old[r],
+                          f"velocity not finite between t={t_old:.6g} and t={t_new:.6g}")
+                ended[r] = True
+                continue
+            n_ok = m if ok[r].all() else int(np.argmin(ok[r]))
+            if self.goal_radius is not None and n_ok:
+                inside = np.linalg.norm(S[r, :n_ok] - self.goal, axis=1) <= self.goal_radius
+                if inside.any():
+                    g = int(np.argmax(inside)) + 1
+                    self.xs[i, j0:j0 + g] = S[r, :g]
+                    self.n_kept[i] = j0 + g
+                    self.status[i], self.active[i] = "goal", False
+                    ended[r] = True
+                    continue
+            self.xs[i, j0:j0 + n_ok] = S[r, :n_ok]
+            self.n_kept[i] = j0 + n_ok
+            if n_ok < m or not end_ok[r]:
+                # left the bound (or became non-finite) inside this step: it ends at the last
+                # state it reached inside, the last in-bound sample or the step's start
+                if n_ok:
+                    t_at, y_at = t[j0 + n_ok - 1], S[r, n_ok - 1]
+                else:
+                    t_at, y_at = t_old, y_old[r]
+                t_bad = t[j0 + n_ok] if n_ok < m else t_new
+                bad = S[r, n_ok] if n_ok < m else y_new[r]
+                if np.all(np.isfinite(bad)):
+                    self.stop(i, "diverged", t_at, y_at,
+                              f"|x| exceeded the bound {self.bound:.4g} by t={t_bad:.6g}")
+                else:
+                    self.stop(i, "nonfinite", t_at, y_at, f"state not finite by t={t_bad:.6g}")
+                ended[r] = True
+        return ended
+
+
+_SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Radau, "BDF": BDF,
+            "LSODA": LSODA}
+_IMPLICIT = ("BDF", "Radau", "LSODA")
+
+
+def _march(f, st, rows, t0, y0, b, method, budget, rtol, atol):
+    """Step the batch ``rows`` from (t0, y0) to ``t[b]``, recording every accepted step.
+
+    Rows that end (goal, bound, non-finite) leave the batch, and the solver goes on
+    with the others from the same time. Returns ``None`` if every row ended or reached
+    ``t[b]``; otherwise ``(rows, t_at, y_at, message)``: the rows still going, the last
+    accepted time and states, and why the solver gave up (more than ``budget`` field
+    evaluations, or the solver's own failure such as step-size underflow).
     """
-    n_dims = xs.shape[2]
+    t = st.t
+    rows = np.asarray(rows)
+    n_dims = y0.shape[1]
+    Y = np.array(y0, float)
+    t_cur, h, calls = float(t0), None, [0]
+    explicit = method not in _IMPLICIT
+    stall_msg = (f"integration stalled: more than {budget} field evaluations between "
+                 f"t={t0:.4g} and t={t[b]:.4g} (stiff or blowing-up field)")
+    while rows.size and t_cur < t[b]:
+        k = len(rows)
+        flags = []
 
-    def solve(sub):
-        k = len(sub)
-        calls = [0]
-
-        def rhs(_t, y):
+        def rhs(_t, y, k=k, flags=flags):
             calls[0] += 1
             if calls[0] > budget:
-                raise _Stalled(f"integration stalled: more than {budget} field "
-                               f"evaluations between t={t[a]:.4g} and t={t[b]:.4g} (stiff or "
-                               "blowing-up field)")
+                raise _Stalled(stall_msg)
             X = y.reshape(k, n_dims)
             with np.errstate(all="ignore"):
                 V = np.asarray(f(X), dtype=float).reshape(k, n_dims)
-            # Freeze rows that left the bound or produced non-finite velocities:
-            # they end at the window's end, and the rest of the batch goes on.
-            frozen = ~np.all(np.isfinite(V), axis=1) | ~(np.linalg.norm(X, axis=1) <= bound)
-            if frozen.any():
-                V[frozen] = 0.0
+            # a row whose velocity is not finite is frozen so it cannot poison the batch's
+            # error estimate; the step it was frozen in is then not kept for it
+            bad = ~np.all(np.isfinite(V), axis=1)
+            if bad.any():
+                V[bad] = 0.0
+            flags.append(bad)
             return V.ravel()
 
-        y0 = xs[sub, a].ravel()
         extra = {}
-        if method in ("BDF", "Radau", "LSODA"):
+        if method in _IMPLICIT:
             extra["jac_sparsity"] = block_diag([np.ones((n_dims, n_dims))] * k, format="csc")
+        if h is not None:
+            extra["first_step"] = min(h, t[b] - t_cur)
         try:
-            sol = solve_ivp(rhs, (t[a], t[b]), y0, method=method, t_eval=t[a + 1:b + 1],
-                            rtol=settings.rtol, atol=settings.atol, **extra)
+            solver = _SOLVERS[method](rhs, t_cur, Y.ravel(), t[b], rtol=rtol, atol=atol, **extra)
         except _Stalled as exc:
-            return False, str(exc)
-        if sol.status < 0 or sol.y.shape[1] != b - a:
-            return False, sol.message
-        return True, sol.y.reshape(k, n_dims, b - a).transpose(0, 2, 1)
+            return rows, t_cur, Y, str(exc)
+        n_stages = getattr(solver, "n_stages", None)
+        restart = False
+        while not restart:
+            t_old, y_old = solver.t, solver.y.reshape(k, n_dims).copy()
+            del flags[:]
+            try:
+                message = solver.step()
+            except _Stalled as exc:
+                return rows, t_old, y_old, str(exc)
+            if solver.status == "failed":
+                return rows, t_old, y_old, f"solver failed: {message}"
+            t_new = solver.t
+            y_new = solver.y.reshape(k, n_dims)
+            # rows frozen in the accepted attempt (explicit Runge-Kutta: its last n_stages
+            # calls; implicit: conservatively, any call of the step)
+            recent = flags[-n_stages:] if (explicit and n_stages) else flags
+            hit = np.any(recent, axis=0) if recent else np.zeros(k, bool)
+            j0 = int(np.searchsorted(t, t_old, side="right"))
+            j1 = min(int(np.searchsorted(t, t_new, side="right")), b + 1)
+            dense = (lambda tt, s=solver: s.dense_output()(tt)) if j1 - j0 > 0 else None
+            with np.errstate(all="ignore"):
+                ended = st.take_step(rows, t_old, y_old, t_new, y_new, dense, hit, j0, j1)
+            t_cur = t_new
+            if solver.status == "finished" or t_cur >= t[b]:
+                return None
+            if ended.any():
+                rows, Y = rows[~ended], y_new[~ended].copy()
+                h = solver.h_abs if np.isfinite(solver.h_abs) and solver.h_abs > 0 else None
+                restart = True
+    return None
 
-    if idx.size == 0:
-        return
-    ok, res = solve(idx)
-    if ok:
-        yield True, idx, res, ""
-        return
-    for i in idx:
-        ok_i, res_i = solve(np.array([i]))
-        if ok_i:
-            yield True, [i], res_i, ""
-        else:
-            yield False, [i], None, f"solver failed: {res_i}"
+
+def _run_group(f, st, rows, t0, y0, b, method, budget, rtol, atol):
+    """:func:`_march` the batch; if it gives up, retry each of its rows alone from the
+    point where it gave up, so one bad start cannot take the others down.
+
+    Returns ``[(row, t_at, state, message)]`` for the rows that still gave up alone.
+    """
+    if len(rows) == 0:
+        return []
+    res = _march(f, st, rows, t0, y0, b, method, budget, rtol, atol)
+    if res is None:
+        return []
+    rows, t_at, Y, msg = res
+    if len(rows) == 1:
+        return [(rows[0], t_at, Y[0], msg)]
+    out = []
+    for r, y in zip(rows, Y):
+        res = _march(f, st, [r], t_at, y[None], b, method, budget, rtol, atol)
+        if res is not None:
+            out.append((res[0][0], res[1], res[2][0], res[3]))
+    return out
 
 
 class _Stalled(Exception):
-    """Raised inside the right-hand side to stop a window that takes too many evaluations."""
+    """Raised inside the right-hand side to stop a solve that takes too many evaluations."""

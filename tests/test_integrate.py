@@ -98,7 +98,9 @@ def test_a_stiff_layer_is_integrated_by_the_bdf_fallback():
     out = integrate_field(f, starts, t, settings=IntegratorSettings())
     for tr, x1 in zip(out, starts[:, 0]):
         assert tr.status == "horizon" and len(tr.t) == len(t)
-        assert tr.info["fallback_from_t"] == 0.0 and "by BDF" in tr.message
+        # protocol 1.1: the fallback takes over at the explicit solver's last accepted state
+        # (inside the first window), not at the window's start as before
+        assert 0.0 <= tr.info["fallback_from_t"] < t[2] and "by BDF" in tr.message
         exact = x1 * np.exp(-t[1:])
         np.testing.assert_allclose(tr.x[1:, 0], exact, rtol=1e-4)
         np.testing.assert_allclose(tr.x[5:, 1], np.sin(exact[4:]), atol=1e-4)
