@@ -130,7 +130,7 @@ def to_markdown(res: dict, meta: dict, metrics: dict | None, sensitivity: list) 
     ]
     if metrics is not None:
         paper = paper_column()
-        lines += ["## Angle metrics (LASA protocol v1, harness integrator)", "",
+        lines += ["## Angle metrics (LASA protocol 1.1, harness integrator)", "",
                   "| metric | ours | paper CLFDM |", "|---|---|---|"]
         lines.append(f"| TrainingTime | {res['median']:.3g} (fit-time table) | "
                      f"{paper.get('TrainingTime', '-')} |")

@@ -29,7 +29,7 @@ from .records import CorruptRecordError, atomic_write_text, read_run_record
 #: display names in the paper's column order
 DISPLAY = {"dmp": "DMP", "seds": "SEDS", "clfdm": "CLFDM", "cvfp": "CVF-P", "vfp": "VF-P"}
 PAPER_ORDER = ["dmp", "seds", "clfdm", "cvfp", "vfp"]
-PAPER_TASK_IDS = {"lasa/Angle-v1"}
+PAPER_TASK_IDS = {"lasa/Angle-v1", "lasa/Angle-v2"}
 #: the paper prints GridDTWD in units of 1e4
 SCALED = {"GridDTWD": 1e4}
 SECONDS = {"TrainingTime", "IntegrationSpeed", "DurationToGoal", "GridDuration"}

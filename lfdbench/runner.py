@@ -60,7 +60,7 @@ def job_id(job_cfg: dict) -> str:
 
 
 def _task_id(job_cfg: dict) -> str | None:
-    """The task's versioned id (``lasa/Angle-v1``), or None if the task config is invalid."""
+    """The task's versioned id (``lasa/Angle-v2``), or None if the task config is invalid."""
     task_cfg = dict(job_cfg.get("task") or {})
     try:
         return registry.make("task", task_cfg.pop("name"), task_cfg).task_id

@@ -47,7 +47,7 @@ class Task:
         Registry name, e.g. ``"lasa"``.
     version : int
         Bumped whenever data or protocol change in a way that changes numbers;
-        part of the task id (``lasa/Angle-v1``).
+        part of the task id (``lasa/Angle-v2``).
     metric_names : tuple of str
         The metrics ``evaluate`` reports, in table order.
     """
@@ -62,7 +62,7 @@ class Task:
 
     @property
     def task_id(self) -> str:
-        """Versioned id, e.g. ``"lasa/Angle-v1"``."""
+        """Versioned id, e.g. ``"lasa/Angle-v2"``."""
         return f"{self.name}/{self.variant}-v{self.version}"
 
     @property

@@ -178,7 +178,7 @@ def test_parallel_sweep_killed_twice_then_finished(toy_plugin, tmp_path):
     assert not list(sweep.rglob("*.tmp")), "a temporary file was left behind"
     runs = pd.read_csv(sweep / "runs.csv")
     assert len(runs) == n_jobs and runs.job_id.is_unique
-    header = (sweep / "table1_lasa_Angle-v1.md").read_text().split("\n| metric |", 1)[1]
+    header = (sweep / "table1_lasa_Angle-v2.md").read_text().split("\n| metric |", 1)[1]
     header = header.splitlines()[0]
     assert header.count("toy_faulty (rate=") == n_jobs  # every job once in the table
 
@@ -395,8 +395,8 @@ def test_joblib_sweep_records_timeout_crash_divergence_and_nan(toy_plugin, tmp_p
 
         # one table holds all four jobs (records written for a timeout or crash carry the task id)
         assert sorted(p.name for p in (tmp_path / "f").glob("table1_*.md")) == \
-            ["table1_lasa_Angle-v1.md"]
-        table = (tmp_path / "f" / "table1_lasa_Angle-v1.md").read_text()
+            ["table1_lasa_Angle-v2.md"]
+        table = (tmp_path / "f" / "table1_lasa_Angle-v2.md").read_text()
         rows = {ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")[2:-1]]
                 for ln in table.splitlines() if ln.startswith("| ")}
         columns = rows["metric"]

@@ -33,7 +33,7 @@ def test_all_30_shapes_load_with_protocol_split():
             assert d.x.shape == (1000, 2) and np.allclose(d.x[-1], 0.0, atol=1e-6)
         raw = (dataset_dir() / f"{name}.mat").read_bytes()
         assert task.fingerprint()["sha256"] == hashlib.sha256(raw).hexdigest()
-    assert LASA(shape="Angle").task_id == "lasa/Angle-v1"
+    assert LASA(shape="Angle").task_id == "lasa/Angle-v2"
 
 
 @pytest.mark.parametrize("params,match", [

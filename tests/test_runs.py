@@ -31,7 +31,7 @@ def test_sweep_with_failing_jobs_still_makes_the_full_table(toy_plugin, tmp_path
                      ("ok", "ok", ""),
                      ("raise", "failed", "exception")]
     assert "[4 of 4]" in out.stdout
-    table = (tmp_path / "sw" / "table1_lasa_Angle-v1.md").read_text()
+    table = (tmp_path / "sw" / "table1_lasa_Angle-v2.md").read_text()
     assert table.count("failed: ") == 3 and "deliberate failure in fit" in table
     runs = pd.read_csv(tmp_path / "sw" / "runs.csv")
     assert len(runs) == 4 and (runs.status == "failed").sum() == 3
@@ -109,7 +109,7 @@ def test_run_record_contents(toy_plugin, tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     (job,) = list((tmp_path / "r").iterdir())
     rec = read_run_record(job / "run.json")
-    assert rec["task"]["id"] == "lasa/Angle-v1" and rec["task"]["version"] == 1
+    assert rec["task"]["id"] == "lasa/Angle-v2" and rec["task"]["version"] == 2
     assert len(rec["task"]["fingerprint"]["sha256"]) == 64
     assert rec["seed"] == 7 and rec["status"] == "ok"
     assert rec["integrator"]["method"] == "RK45"
@@ -134,7 +134,7 @@ def test_joblib_launcher_runs_jobs_in_parallel_workers(toy_plugin, tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     recs = _records(tmp_path / "j")
     assert len(recs) == 2 and all(r["status"] == "ok" for r in recs.values())
-    assert (tmp_path / "j" / "table1_lasa_Angle-v1.md").is_file()
+    assert (tmp_path / "j" / "table1_lasa_Angle-v2.md").is_file()
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-# LASA handwriting, protocol v1 (shared/spec/lasa-protocol.md)
+# LASA handwriting, protocol 1.1 (shared/spec/lasa-protocol.md)
 name: lasa
 shape: Angle
 train: [1, 2, 3, 4]
