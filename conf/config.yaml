@@ -7,14 +7,15 @@ defaults:
 
 # Part of a job's identity (and of its folder's hash):
 seed: 0
-integrator:            # harness integrator for field-based methods (scipy solve_ivp)
+integrator:            # harness integrator for field-based methods (scipy OdeSolver, stepped by lfdbench)
   method: RK45
   rtol: 1.0e-6
   atol: 1.0e-6
-  windows: 30          # finished starts leave the batch after each of these windows
+  windows: 30          # the unit of the evaluation budgets below (no window's samples are ever dropped)
   max_evals: 2000      # field evaluations per window before the explicit solver counts as stalled
-  fallback: bdf        # a start that stalls it: bdf (implicit BDF from there on, recorded) or none (solver_failed)
+  fallback: bdf        # a start that stalls it: bdf (implicit BDF from its last accepted state, recorded), radau, or none (solver_failed there)
   fallback_max_evals: 10000  # the same limit for the BDF fallback
+  fallback_tol_factor: 1.0e-3  # the fallback runs at rtol and atol times this
 
 # Execution only (do not change results):
 name: default          # outputs go to ${output_root}/${name}/<job id>

@@ -88,7 +88,8 @@ class Trajectory:
     Attributes
     ----------
     t : ndarray, shape (n_steps,)
-        Output times actually reached (truncated at the goal or at divergence).
+        Output times actually reached (truncated at the goal or where the rollout
+        stopped: every output time up to the last state reached is kept).
     x : ndarray, shape (n_steps, n_dims)
     xdot : ndarray, shape (n_steps, n_dims)
         The velocity the method produced at each sample (``f(x)`` for a field).
@@ -99,6 +100,11 @@ class Trajectory:
     t_goal : float or None
         First output time within the goal ball.
     message : str
+    info : dict
+        For a stopped rollout (``failed``), ``t_end`` and ``x_end``: the time and state
+        of the last state the integrator reached inside the bound (possibly between
+        output times), and ``samples_kept``; for one the stiff fallback integrated,
+        ``fallback_windows`` and ``fallback_from_t``.
     """
 
     t: np.ndarray
