@@ -206,7 +206,7 @@ class Task(abc.ABC):
 
     @property
     def task_id(self) -> str:
-        """Versioned id, e.g. ``"lasa/Angle-v1"``."""
+        """Versioned id, e.g. ``"lasa/Angle-v2"``."""
         return f"{self.name}/{self.variant}-v{self.version}"
 
     @property
