@@ -1,13 +1,26 @@
 #!/usr/bin/env bash
-# Build a wheel from the repo, install it in a fresh virtual env (dependencies
-# from the already-installed environment), and run lfdbench from outside the
-# repo: the installed package must find its plugins and its Hydra configs.
+# Build a wheel from the repo, install it in a fresh virtual env whose dependencies come from
+# the environment this script is run with (a venv or the system interpreter), and run
+# lfdbench from outside the repo: the installed package must find its plugins and configs.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
-python3 -m build --wheel --no-isolation --outdir "$work/dist" "$repo" >/dev/null
-python3 -m venv --system-site-packages "$work/venv"
+python3 -m build --wheel --no-isolation --outdir "$work/dist" "$repo" >"$work/build.log" 2>&1 \
+    || { cat "$work/build.log"; exit 1; }
+# setuptools' own warnings (deprecations, files left out of the package) fail the smoke test;
+# "byte-compiling is disabled" only echoes PYTHONDONTWRITEBYTECODE
+if grep -i "warning" "$work/build.log" | grep -qv "byte-compiling is disabled"; then
+    grep -i "warning" "$work/build.log" | grep -v "byte-compiling is disabled"
+    echo "wheel build printed warnings"; exit 1
+fi
+# `venv --system-site-packages` would see the base interpreter, not an active venv: point the
+# new env at this interpreter's site-packages with a .pth file instead (their own .pth files,
+# such as an editable install of this repo, are not run, so lfdbench comes from the wheel).
+python3 -m venv "$work/venv"
+smoke_site="$("$work/venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+python3 -c 'import site, sys; print("\n".join(p for p in site.getsitepackages() + [site.getusersitepackages()] if p))' \
+    > "$smoke_site/_lfdbench_smoke_deps.pth"
 "$work/venv/bin/python" -m pip install --quiet --no-deps --no-index "$work"/dist/lfdbench-*.whl
 cd "$work"
 "$work/venv/bin/python" - "$work" <<'PY'
