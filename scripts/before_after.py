@@ -1,12 +1,13 @@
 """Which metrics changed between two result folders.
 
-    python scripts/before_after.py OLD_DIR NEW_DIR
+    python scripts/before_after.py OLD_DIR NEW_DIR [--title TEXT]
 
 Reads every ``run.json`` under both folders, pairs runs by (method name, method
 params, task name and params without the version, seed) and prints a markdown table of
-every metric whose value changed (old, new, relative change), then counts of
-unchanged metrics and of runs found in only one folder. Standalone: json and
-pandas only.
+every metric whose value changed by more than a relative 1e-6 (old, new, relative
+change), then counts of unchanged metrics and of runs found in only one folder.
+Wall-clock timings (TrainingTime, IntegrationSpeed) are not compared: they change with
+every run. Standalone: json and pandas only.
 """
 
 from __future__ import annotations
@@ -62,18 +63,24 @@ def _relative(a, b):
     return None
 
 
-def compare(old_dir, new_dir) -> tuple[pd.DataFrame, dict]:
+TIMINGS = ("TrainingTime", "IntegrationSpeed")
+
+
+def compare(old_dir, new_dir, rtol: float = 1e-6,
+            skip: tuple[str, ...] = TIMINGS) -> tuple[pd.DataFrame, dict]:
     """Changed metrics as a table, and counts (unchanged, paired runs, unpaired)."""
     old, new = load(old_dir), load(new_dir)
     rows, unchanged = [], 0
     for key in sorted(set(old) & set(new)):
         mo, mn = old[key]["metrics"], new[key]["metrics"]
         for name in sorted(set(mo) | set(mn)):
+            if name in skip:
+                continue
             a, b = mo.get(name), mn.get(name)
-            if _same(a, b):
+            rel = _relative(a, b)
+            if _same(a, b) or (rel is not None and abs(rel) <= rtol):
                 unchanged += 1
                 continue
-            rel = _relative(a, b)
             rows.append({"run": _label(new[key]), "metric": name, "old": a, "new": b,
                          "relative change": "" if rel is None else f"{rel:+.3%}"})
     counts = {"unchanged": unchanged, "changed": len(rows), "paired runs": len(set(old) & set(new)),
@@ -81,20 +88,34 @@ def compare(old_dir, new_dir) -> tuple[pd.DataFrame, dict]:
     return pd.DataFrame(rows, columns=["run", "metric", "old", "new", "relative change"]), counts
 
 
+def _cell(v) -> str:
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
 def to_markdown(table: pd.DataFrame, counts: dict) -> str:
     lines = ["| run | metric | old | new | relative change |", "|---|---|---|---|---|"]
     for r in table.itertuples(index=False):
-        lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} |")
+        lines.append(f"| {r[0]} | {r[1]} | {_cell(r[2])} | {_cell(r[3])} | {r[4]} |")
     lines += ["", ", ".join(f"{k}: {v}" for k, v in counts.items())]
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    argv = list(sys.argv[1:] if argv is None else argv)
+    title = None
+    if "--title" in argv:
+        i = argv.index("--title")
+        title = argv[i + 1]
+        del argv[i:i + 2]
     if len(argv) != 2:
         print(__doc__.strip(), file=sys.stderr)
         return 2
-    print(to_markdown(*compare(*argv)))
+    text = to_markdown(*compare(*argv))
+    if title:
+        text = (f"# {title}\n\nMade by `python scripts/before_after.py {argv[0]} {argv[1]}`: every "
+                "metric that moved by more than a relative 1e-6 between the two sets of run "
+                "records (timings not compared).\n\n" + text)
+    print(text)
     return 0
 
 

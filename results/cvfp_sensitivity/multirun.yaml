@@ -211,6 +211,7 @@ integrator:
   max_evals: 2000
   fallback: bdf
   fallback_max_evals: 10000
+  fallback_tol_factor: 0.001
 name: cvfp_sensitivity
 output_root: results
 force: false

@@ -204,6 +204,7 @@ integrator:
   max_evals: 2000
   fallback: bdf
   fallback_max_evals: 10000
+  fallback_tol_factor: 0.001
 name: paper_fig_dtwd
 output_root: results
 force: false

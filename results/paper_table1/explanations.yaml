@@ -3,7 +3,7 @@
 # Keys: "<Method>/<Metric>" or "*/<Metric>" for every method; "_notes" is printed always.
 
 _notes: >-
-  Protocol v1 (shared/spec/lasa-protocol.md) is followed where it and the paper differ: the
+  The LASA protocol 1.1 (tasks/lasa/PROTOCOL.md) is followed where it and the paper differ: the
   trajectory and velocity errors average over the N_i samples of each demonstration (the paper's
   formula writes 1/T_i), DurationToGoal and GridDuration are measured on rollouts to 30 T that stop
   at the 1 mm ball, GridDTWD is the plain sum of Euclidean costs along the optimal warping path with
@@ -12,10 +12,11 @@ _notes: >-
   grid enclosing the demonstrations"). Settings the paper does not state are recorded per run in
   run.json (method.choices). VF-P, which the paper's Table 1 does not list, is shown for
   comparison. DivergedRollouts counts the 30 rollouts of a run that stopped as diverged, non-finite
-  or stalled.
+  or stalled; under protocol 1.1 such a rollout keeps every sample it integrated inside the bound
+  (protocol_1.1_changes.md lists every number that moved from the protocol 1.0 records).
 
 "*/TrainingTime": >-
-  Wall-clock fit time on this machine (2-core AMD EPYC, see run.json) with our implementation;
+  Wall-clock fit time on the machine named in each run.json (environment) with our implementation;
   the paper's hardware and implementations are not stated, so times are comparable only in
   order of magnitude. Medians over repeated fits are in results/benchmarks/.
 "*/IntegrationSpeed": >-
