@@ -27,7 +27,7 @@ def test_report_regenerates_the_committed_tables(folder: Path, tmp_path):
 
 
 def test_table1_differences_are_all_explained():
-    page = REPO / "results" / "paper_table1" / "table1_lasa_Angle-v1.md"
+    page = REPO / "results" / "paper_table1" / "table1_lasa_Angle-v2.md"
     text = page.read_text()
     for method in ("DMP", "SEDS", "CLFDM", "CVF-P", "VF-P"):
         assert f"| {method} |" in text or f"| {method} " in text, method
