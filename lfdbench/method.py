@@ -20,7 +20,6 @@ generator) from demonstrations. The contract follows scikit-learn estimators:
 from __future__ import annotations
 
 import abc
-import inspect
 import io
 import pickle
 from pathlib import Path
@@ -30,7 +29,7 @@ import numpy as np
 
 from .demos import Demonstration
 from .errors import ContractError, LfdBenchError
-from .params import validate_params
+from .params import Parametrised
 
 MODEL_FORMAT = "lfdbench-model-1"
 
@@ -39,7 +38,7 @@ class NotFittedError(LfdBenchError, AttributeError):
     """``predict`` or ``rollout`` was called before ``fit``."""
 
 
-class Method(abc.ABC):
+class Method(Parametrised, abc.ABC):
     """Base class of every method plugin.
 
     Class attributes
@@ -65,49 +64,19 @@ class Method(abc.ABC):
         The paper the implementation follows.
     """
 
+    config_group: ClassVar[str] = "method"
     name: ClassVar[str] = ""
     display_name: ClassVar[str] = ""
     order: ClassVar[int | None] = None
-    param_constraints: ClassVar[dict] = {}
     version: ClassVar[str] = "1"
     time_indexed: ClassVar[bool] = False
     reference: ClassVar[str] = ""
 
-    # -- parameters --------------------------------------------------------
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        names = []
-        for p in sig.parameters.values():
-            if p.name == "self":
-                continue
-            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
-                raise ContractError(
-                    f"{cls.__name__}.__init__ must list its hyper-parameters explicitly "
-                    f"(found *{p.name})")
-            names.append(p.name)
-        return names
-
-    @classmethod
-    def default_params(cls) -> dict[str, Any]:
-        """The constructor's defaults, by parameter name (the one source of defaults)."""
-        sig = inspect.signature(cls.__init__)
-        return {name: sig.parameters[name].default for name in cls._param_names()}
-
+    # -- parameters (lfdbench.params.Parametrised) ---------------------------
     @classmethod
     def label(cls) -> str:
         """Display name for tables."""
         return cls.display_name or cls.name or cls.__name__
-
-    def validate_params(self) -> "Method":
-        """Check every hyper-parameter against ``param_constraints``; raise ConfigError."""
-        validate_params("method", self.get_params(),
-                        type(self).param_constraints)
-        return self
-
-    def get_params(self) -> dict[str, Any]:
-        """Hyper-parameters as given to the constructor."""
-        return {k: getattr(self, k) for k in self._param_names()}
 
     def set_params(self, **params) -> "Method":
         valid = set(self._param_names())

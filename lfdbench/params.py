@@ -19,13 +19,14 @@ the only place a default is written; configs are generated from them.
 
 from __future__ import annotations
 
+import inspect
 import math
 import numbers
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, ClassVar, Iterable
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, ContractError
 
 
 class Constraint:
@@ -206,3 +207,40 @@ def validate_params(owner: str, params: dict, constraints: dict) -> None:
         value = params[key]
         if not satisfies(value, spec):
             raise ConfigError(f"{owner}.{key} must be {describe(spec)}, got {value!r}")
+
+
+class Parametrised:
+    """What methods and tasks share: parameters stored by the constructor, declared constraints.
+
+    ``config_group`` ("method" or "task") prefixes the error messages, so they name the
+    key as the user typed it (``method.degree=0``).
+    """
+
+    config_group: ClassVar[str] = ""
+    param_constraints: ClassVar[dict] = {}
+
+    @classmethod
+    def _param_names(cls) -> list[str]:
+        sig = inspect.signature(cls.__init__)
+        names = []
+        for p in list(sig.parameters.values())[1:]:  # after self
+            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                raise ContractError(f"{cls.__name__}.__init__ must list its parameters "
+                                    f"explicitly (found *{p.name})")
+            names.append(p.name)
+        return names
+
+    @classmethod
+    def default_params(cls) -> dict[str, Any]:
+        """The constructor's defaults, by parameter name (the one source of defaults)."""
+        sig = inspect.signature(cls.__init__)
+        return {name: sig.parameters[name].default for name in cls._param_names()}
+
+    def get_params(self) -> dict[str, Any]:
+        """Parameters as given to the constructor."""
+        return {k: getattr(self, k) for k in self._param_names()}
+
+    def validate_params(self):
+        """Check every parameter against ``param_constraints``; raise ConfigError; return self."""
+        validate_params(self.config_group, self.get_params(), type(self).param_constraints)
+        return self

@@ -290,11 +290,12 @@ def _base_record(spec: JobSpec) -> dict:
     }
 
 
-def _describe_plugins(rec: dict, spec: JobSpec):
+def _describe_plugins(rec: dict, spec: JobSpec, task=None):
     """What the report needs to label a run: the plugins' own descriptions.
 
     Filled in as far as the plugins load, so a record the parent writes for a
-    crashed or timed-out job is labelled like the others.
+    crashed or timed-out job is labelled like the others; ``task`` is the job's
+    task when it is already built.
     """
     try:
         cls = registry.get_class("method", spec.method_name)
@@ -302,8 +303,10 @@ def _describe_plugins(rec: dict, spec: JobSpec):
     except Exception:
         pass
     try:
-        task_name, task_params = split_plugin_cfg(spec.cfg.get("task"), "task")
-        rec["task"].update(registry.make("task", task_name, task_params).describe())
+        if task is None:
+            task_name, task_params = split_plugin_cfg(spec.cfg.get("task"), "task")
+            task = registry.make("task", task_name, task_params)
+        rec["task"].update(task.describe())
     except Exception:
         pass
 
@@ -340,8 +343,8 @@ def _execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
     t_start = time.time()
     job_cfg = spec.cfg
     rec = _base_record(spec)
-    _describe_plugins(rec, spec)
     seed = job_cfg.get("seed", 0)
+    task = None
     try:
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ConfigError(f"seed must be an integer, got {seed!r}")
@@ -351,6 +354,7 @@ def _execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
         method_name, method_params = split_plugin_cfg(job_cfg.get("method"), "method")
         task_name, task_params = split_plugin_cfg(job_cfg.get("task"), "task")
         task = registry.make("task", task_name, task_params)
+        _describe_plugins(rec, spec, task)
         method_cls = registry.get_class("method", method_name)
         method_params = _fill_seed(method_cls, method_params, seed)
         method = registry.make("method", method_name, method_params)
@@ -418,6 +422,8 @@ def _execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
     except Exception as exc:
         rec.update(status="failed", failure_kind="exception",
                    error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
+    if task is None:  # the job failed before its task was built: label it as far as possible
+        _describe_plugins(rec, spec)
     return _finish(rec, job_dir, t_start)
 
 

@@ -8,7 +8,6 @@ of the method per set, and hands the fitted models back to ``evaluate``.
 from __future__ import annotations
 
 import abc
-import inspect
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
@@ -16,7 +15,7 @@ import numpy as np
 
 from .demos import Demonstration
 from .errors import ContractError
-from .params import validate_params
+from .params import Parametrised
 
 
 @dataclass(frozen=True)
@@ -124,7 +123,7 @@ class EvalResult:
     notes: dict[str, str] = field(default_factory=dict)
 
 
-class Task(abc.ABC):
+class Task(Parametrised, abc.ABC):
     """Base class of every task plugin.
 
     The constructor only stores its keyword arguments (as for methods); its
@@ -149,11 +148,11 @@ class Task(abc.ABC):
         A sentence for the head of every table of this task (e.g. the protocol it follows).
     """
 
+    config_group: ClassVar[str] = "task"
     name: ClassVar[str] = ""
     display_name: ClassVar[str] = ""
     version: ClassVar[int] = 1
     metrics: ClassVar[tuple[MetricSpec, ...]] = ()
-    param_constraints: ClassVar[dict] = {}
     table_note: ClassVar[str] = ""
 
     @classmethod
@@ -165,32 +164,6 @@ class Task(abc.ABC):
         """Metrics tabulated variant by method (default: the first four)."""
         marked = tuple(m.name for m in cls.metrics if m.headline)
         return marked or cls.metric_names()[:4]
-
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        names = []
-        for p in list(sig.parameters.values())[1:]:
-            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
-                raise ContractError(f"{cls.__name__}.__init__ must list its parameters explicitly "
-                                    f"(found *{p.name})")
-            names.append(p.name)
-        return names
-
-    @classmethod
-    def default_params(cls) -> dict[str, Any]:
-        """The constructor's defaults, by parameter name."""
-        sig = inspect.signature(cls.__init__)
-        return {name: sig.parameters[name].default for name in cls._param_names()}
-
-    def get_params(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self._param_names()}
-
-    def validate_params(self) -> "Task":
-        """Check every parameter against ``param_constraints``; raise ConfigError."""
-        validate_params("task", self.get_params(),
-                        type(self).param_constraints)
-        return self
 
     def reference_table(self) -> ReferenceTable | None:
         """Published numbers for this variant (e.g. the seed paper's Table 1 on Angle)."""
