@@ -67,19 +67,6 @@ def min_dtw_distance(a: np.ndarray, refs) -> float:
     return float(best)
 
 
-def dtw_distance_reference(a: np.ndarray, b: np.ndarray) -> float:
-    """Direct O(n_a n_b) dynamic program for :func:`dtw_distance` (for tests)."""
-    a = np.asarray(a, float)
-    b = np.asarray(b, float)
-    cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
-    acc = np.full((len(a) + 1, len(b) + 1), np.inf)
-    acc[0, 0] = 0.0
-    for i in range(1, len(a) + 1):
-        for j in range(1, len(b) + 1):
-            acc[i, j] = cost[i - 1, j - 1] + min(acc[i - 1, j], acc[i, j - 1], acc[i - 1, j - 1])
-    return float(acc[-1, -1])
-
-
 def normalised_dtw(rollout: np.ndarray, demo: np.ndarray) -> float:
     """DTW distance divided by the number of demonstration samples (mean cost per sample)."""
     return dtw_distance(rollout, demo) / len(demo)

@@ -101,12 +101,6 @@ class JobSpec:
         return (self.cfg.get("task") or {}).get("name")
 
 
-def job_identity(job_cfg: dict) -> dict:
-    """The part of a job's config that determines its result."""
-    spec = JobSpec.from_config(job_cfg)
-    return {k: spec.cfg.get(k) for k in IDENTITY_KEYS}
-
-
 def job_hash(job_cfg: dict) -> str:
     return JobSpec.from_config(job_cfg).hash
 

@@ -3,8 +3,22 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from hypothesis.extra import numpy as hnp
 
-from lfdbench.metrics import (discrete_frechet, dtw_distance, dtw_distance_reference, grid_starts,
+from lfdbench.metrics import (discrete_frechet, dtw_distance, grid_starts,
                               mean_pointwise_error, normalised_dtw, swept_error_area)
+
+
+def dtw_distance_reference(a: np.ndarray, b: np.ndarray) -> float:
+    """Direct O(n_a n_b) dynamic program for :func:`dtw_distance` (the test oracle)."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    acc = np.full((len(a) + 1, len(b) + 1), np.inf)
+    acc[0, 0] = 0.0
+    for i in range(1, len(a) + 1):
+        for j in range(1, len(b) + 1):
+            acc[i, j] = cost[i - 1, j - 1] + min(acc[i - 1, j], acc[i, j - 1], acc[i - 1, j - 1])
+    return float(acc[-1, -1])
+
 
 paths = hnp.arrays(np.float64, st.tuples(st.integers(1, 12), st.just(2)),
                    elements=st.floats(-100, 100, width=64))
