@@ -237,10 +237,23 @@ def _check_describes_itself(ctx: _Context) -> str:
     return f"{cls.label()!r}, order {cls.order}, version {cls.version}"
 
 
+def _check_citations(cls) -> str:
+    from .citations import citation_problems, short_reference
+
+    problems = citation_problems(cls)
+    assert not problems, "citations: " + "; ".join(problems)
+    return short_reference(cls) or "no reference declared"
+
+
+def _check_method_citations(ctx: _Context) -> str:
+    return _check_citations(ctx.cls)
+
+
 METHOD_CHECKS: list[tuple[str, Callable[[_Context], str]]] = [
     ("constructor stores parameters only", _check_constructor),
     ("every parameter is constrained and configurable", _check_method_params),
     ("describes itself (display name, order, version)", _check_describes_itself),
+    ("citations are valid BibTeX", _check_method_citations),
     ("predict before fit raises", _check_not_fitted),
     ("fit returns self, learns attributes_", _check_fit_returns_self),
     ("predict is vectorised and finite", _check_predict),
@@ -327,9 +340,14 @@ def _check_task_evaluate(name: str) -> str:
     return f"{len(result.metrics)} metrics for x' = -x"
 
 
+def _check_task_citations(name: str) -> str:
+    return _check_citations(registry.get_class("task", name))
+
+
 TASK_CHECKS: list[tuple[str, Callable[[str], str]]] = [
     ("constructor stores parameters only; every parameter constrained", _check_task_constructor),
     ("metrics declared with units; describe() is JSON", _check_task_metrics),
+    ("citations are valid BibTeX; data_licence a string", _check_task_citations),
     ("load and fit_sets give valid demonstrations", _check_task_data),
     ("evaluate reports every declared metric", _check_task_evaluate),
 ]

@@ -1,8 +1,8 @@
 """The ``lfdbench`` command.
 
 ``lfdbench [hydra overrides]`` runs a job (``-m`` for a sweep); the
-sub-commands ``list``, ``check-method NAME``, ``check-task NAME``, ``report DIR``
-and ``index DIR`` do the rest.
+sub-commands ``list``, ``check-method NAME``, ``check-task NAME``, ``report DIR``,
+``index DIR`` and ``cite DIR`` do the rest.
 
 Exit codes: 0 success; 1 a run failed or an unexpected error; 2 bad
 configuration or usage; 3 invalid demonstrations; 4 a plugin breaks the
@@ -18,7 +18,7 @@ import sys
 
 from .errors import ConfigError, LfdBenchError
 
-SUBCOMMANDS = ("list", "check-method", "check-task", "report", "index")
+SUBCOMMANDS = ("list", "check-method", "check-task", "report", "index", "cite")
 #: OSErrors that mean "the outputs cannot be written here" (exit code 6)
 OUTPUT_ERRNOS = (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC,
                  errno.EDQUOT, errno.EISDIR)
@@ -105,6 +105,8 @@ def _subcommand(argv: list[str]) -> int:
     p.add_argument("--out", default=None, help="output folder (default: DIR)")
     p = sub.add_parser("index", help="write DIR/README.md linking every experiment's pages")
     p.add_argument("dir")
+    p = sub.add_parser("cite", help="BibTeX of everything the run records under DIR used")
+    p.add_argument("dir")
     args = parser.parse_args(argv)
 
     if args.command == "list":
@@ -138,28 +140,44 @@ def _subcommand(argv: list[str]) -> int:
 
         print(f"wrote {write_index(Path(args.dir))}")
         return 0
+    if args.command == "cite":
+        from pathlib import Path
+
+        from .citations import cite_folder
+
+        if not Path(args.dir).is_dir():
+            raise ConfigError(f"no such folder: {args.dir}")
+        print(cite_folder(Path(args.dir)), end="")
+        return 0
     return 2
 
 
 def _list() -> int:
-    """Every plugin with its source and version; one that cannot be imported says why."""
+    """Every plugin with its source, version and reference (a task also its data's licence);
+    one that cannot be imported says why."""
     from . import registry
+    from .citations import short_reference
 
-    rows = []
+    rows, licences = [], {}
     for kind in ("method", "task"):
         for name, info in registry.available(kind).items():
             try:
                 cls = info.load()
                 version = str(cls.version)
                 doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+                ref = short_reference(cls) or "none declared"
+                if kind == "task":
+                    licences[name] = getattr(cls, "data_licence", "") or "not stated"
             except LfdBenchError as exc:
-                version, doc = "?", f"cannot be loaded: {exc}"
-            rows.append((kind, name, version, info.source, doc))
-    widths = [max(len(r[i]) for r in rows + [("kind", "name", "version", "source", "")])
-              for i in range(4)]
-    head = ("kind", "name", "version", "source", "description")
+                version, doc, ref = "?", f"cannot be loaded: {exc}", "?"
+            rows.append((kind, name, version, info.source, ref, doc))
+    widths = [max(len(r[i]) for r in rows + [("kind", "name", "version", "source", "reference", "")])
+              for i in range(5)]
+    head = ("kind", "name", "version", "source", "reference", "description")
     for r in [head] + rows:
-        print("  ".join(str(c).ljust(w) for c, w in zip(r[:4], widths)) + "  " + r[4])
+        print("  ".join(str(c).ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5])
+        if r[0] == "task" and r[1] in licences:
+            print(" " * 4 + f"data licence: {licences[r[1]]}")
     return 0
 
 

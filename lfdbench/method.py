@@ -62,7 +62,10 @@ class Method(abc.ABC):
         state-feedback field (DMP). Such methods override :meth:`rollout`, and
         their ``predict`` may raise ``NotImplementedError``.
     reference : str
-        The paper the implementation follows.
+        The paper the implementation follows, in one line.
+    citations : tuple of str
+        BibTeX entries to cite when the method is used (its paper first); recorded
+        with their keys in every run record and printed by ``lfdbench cite``.
     """
 
     name: ClassVar[str] = ""
@@ -72,6 +75,7 @@ class Method(abc.ABC):
     version: ClassVar[str] = "1"
     time_indexed: ClassVar[bool] = False
     reference: ClassVar[str] = ""
+    citations: ClassVar[tuple[str, ...]] = ()
 
     # -- parameters --------------------------------------------------------
     @classmethod

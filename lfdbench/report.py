@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .citations import references_section
 from .errors import LfdBenchError
 from .records import CorruptRecordError, atomic_write_text, read_run_record
 
@@ -404,7 +405,8 @@ def write_report(folder, out_dir=None) -> list[Path]:
             header += "Corrupt records skipped:\n" + "".join(f"- {p}\n" for p in problems) + "\n"
         notes = _notes(recs) + _explanations(raw, folder / "explanations.yaml")
         written.append(atomic_write_text(out_dir / f"table1_{slug}.md",
-                                         header + to_markdown(formatted) + notes))
+                                         header + to_markdown(formatted) + notes
+                                         + references_section(recs)))
         written.append(atomic_write_text(out_dir / f"table1_{slug}.tex",
                                          to_latex(formatted, f"{task_id}: lfdbench reproduction")))
         written.append(atomic_write_text(out_dir / f"table1_{slug}.csv", _csv_text(raw)))

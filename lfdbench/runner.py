@@ -296,14 +296,21 @@ def _describe_plugins(rec: dict, spec: JobSpec):
     Filled in as far as the plugins load, so a record the parent writes for a
     crashed or timed-out job is labelled like the others.
     """
+    from .citations import plugin_citations
+
     try:
         cls = registry.get_class("method", spec.method_name)
-        rec["method"].update(display_name=cls.label(), order=cls.order)
+        rec["method"].update(display_name=cls.label(), order=cls.order,
+                             citations=plugin_citations(cls))
     except Exception:
         pass
     try:
         task_name, task_params = split_plugin_cfg(spec.cfg.get("task"), "task")
-        rec["task"].update(registry.make("task", task_name, task_params).describe())
+        task = registry.make("task", task_name, task_params)
+        rec["task"].update(task.describe())
+        # a describe() of its own may leave these out
+        rec["task"].setdefault("citations", plugin_citations(type(task)))
+        rec["task"].setdefault("data_licence", getattr(task, "data_licence", ""))
     except Exception:
         pass
 

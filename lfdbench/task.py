@@ -147,6 +147,12 @@ class Task(abc.ABC):
         Parameter name -> constraint (:mod:`lfdbench.params`).
     table_note : str
         A sentence for the head of every table of this task (e.g. the protocol it follows).
+    citations : tuple of str
+        BibTeX entries to cite when the task is used: its protocol's paper and its
+        data sets (recorded with their keys; ``lfdbench cite``).
+    data_licence : str
+        Where the task's data (and models) come from and under which licence, as far
+        as it can be determined ("" if not stated).
     """
 
     name: ClassVar[str] = ""
@@ -155,6 +161,8 @@ class Task(abc.ABC):
     metrics: ClassVar[tuple[MetricSpec, ...]] = ()
     param_constraints: ClassVar[dict] = {}
     table_note: ClassVar[str] = ""
+    citations: ClassVar[tuple[str, ...]] = ()
+    data_licence: ClassVar[str] = ""
 
     @classmethod
     def metric_names(cls) -> tuple[str, ...]:
@@ -198,11 +206,15 @@ class Task(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         """What the report needs to print this task's runs: recorded in every run record."""
+        from .citations import plugin_citations
+
         ref = self.reference_table()
         return {"display_name": self.display_name or self.name,
                 "metrics": [m.as_dict() for m in self.metrics],
                 "table_note": self.table_note,
-                "reference": ref.as_dict() if ref is not None else None}
+                "reference": ref.as_dict() if ref is not None else None,
+                "citations": plugin_citations(type(self)),
+                "data_licence": self.data_licence}
 
     @property
     def task_id(self) -> str:

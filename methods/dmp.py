@@ -92,6 +92,16 @@ class DMP(Method):
     reference = ("A. J. Ijspeert, J. Nakanishi, H. Hoffmann, P. Pastor, S. Schaal, "
                  "'Dynamical Movement Primitives: Learning Attractor Models for Motor "
                  "Behaviors', Neural Computation 25(2):328-373, 2013")
+    citations = ("""@article{ijspeert2013dmp,
+  author  = {Ijspeert, Auke Jan and Nakanishi, Jun and Hoffmann, Heiko and Pastor, Peter
+             and Schaal, Stefan},
+  title   = {Dynamical Movement Primitives: Learning Attractor Models for Motor Behaviors},
+  journal = {Neural Computation},
+  volume  = {25},
+  number  = {2},
+  pages   = {328--373},
+  year    = {2013}
+}""",)
 
     param_constraints = {
         "n_basis": Interval(int, 2, None),

@@ -113,7 +113,7 @@ def test_check_method_fails_a_broken_plugin(toy_plugin):
 def test_check_task_from_the_command_line(toy_task):
     out = run_cli(["check-task", "toy_spiral"], cwd=REPO)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "4 passed, 0 failed" in out.stdout
+    assert "5 passed, 0 failed" in out.stdout
 
 
 def _broken_distribution(folder: Path, error: str) -> Path:

@@ -110,9 +110,19 @@ class CLFDM(Method):
     display_name = "CLFDM"
     order = 2
     version = "1"
-    reference = ("S. M. Khansari-Zadeh and A. Billard (2014), Learning control Lyapunov function "
-                 "to ensure stability of dynamical system-based robot reaching motions, "
-                 "Robotics and Autonomous Systems 62(6):752-765")
+    reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning control Lyapunov function "
+                 "to ensure stability of dynamical system-based robot reaching motions', "
+                 "Robotics and Autonomous Systems 62(6):752-765, 2014")
+    citations = ("""@article{khansarizadeh2014clfdm,
+  author  = {Khansari-Zadeh, S. Mohammad and Billard, Aude},
+  title   = {Learning control {Lyapunov} function to ensure stability of dynamical
+             system-based robot reaching motions},
+  journal = {Robotics and Autonomous Systems},
+  volume  = {62},
+  number  = {6},
+  pages   = {752--765},
+  year    = {2014}
+}""",)
 
     param_constraints = {
         "n_components": Interval(int, 1, None),

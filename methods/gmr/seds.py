@@ -121,6 +121,15 @@ class SEDS(Method):
     reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning Stable Nonlinear Dynamical "
                  "Systems With Gaussian Mixture Models', IEEE Transactions on Robotics "
                  "27(5):943-957, 2011")
+    citations = ("""@article{khansarizadeh2011seds,
+  author  = {Khansari-Zadeh, S. Mohammad and Billard, Aude},
+  title   = {Learning Stable Nonlinear Dynamical Systems With {Gaussian} Mixture Models},
+  journal = {IEEE Transactions on Robotics},
+  volume  = {27},
+  number  = {5},
+  pages   = {943--957},
+  year    = {2011}
+}""",)
 
     param_constraints = {
         "n_components": Interval(int, 1, None),

@@ -59,8 +59,14 @@ class PolynomialVectorField(Method):
     """
 
     contracting: ClassVar[bool] = False
-    reference = ("A. El Khadir, J. Varley, V. Sindhwani, 'Teleoperator Imitation with "
-                 "Continuous-time Safety', RSS 2019")
+    reference = ("B. El Khadir, J. Varley, V. Sindhwani, 'Teleoperator Imitation with "
+                 "Continuous-time Safety', Robotics: Science and Systems (RSS), 2019")
+    citations = ("""@inproceedings{elkhadir2019teleoperator,
+  author    = {El Khadir, Bachir and Varley, Jake and Sindhwani, Vikas},
+  title     = {Teleoperator Imitation with Continuous-time Safety},
+  booktitle = {Robotics: Science and Systems (RSS)},
+  year      = {2019}
+}""",)
 
     # -- parameters -------------------------------------------------------
     def validate_params(self) -> "PolynomialVectorField":
