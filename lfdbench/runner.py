@@ -291,9 +291,12 @@ def _describe_plugins(rec: dict, spec: JobSpec, task=None):
     crashed or timed-out job is labelled like the others; ``task`` is the job's
     task when it is already built.
     """
+    from .citations import plugin_citations
+
     try:
         cls = registry.get_class("method", spec.method_name)
-        rec["method"].update(display_name=cls.label(), order=cls.order)
+        rec["method"].update(display_name=cls.label(), order=cls.order,
+                             citations=plugin_citations(cls))
     except Exception:
         pass
     try:
@@ -301,6 +304,9 @@ def _describe_plugins(rec: dict, spec: JobSpec, task=None):
             task_name, task_params = split_plugin_cfg(spec.cfg.get("task"), "task")
             task = registry.make("task", task_name, task_params)
         rec["task"].update(task.describe())
+        # a describe() of its own may leave these out
+        rec["task"].setdefault("citations", plugin_citations(type(task)))
+        rec["task"].setdefault("data_licence", getattr(task, "data_licence", ""))
     except Exception:
         pass
 
