@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from lfdbench import registry
+from lfdbench.citations import plugin_citations
 from lfdbench.records import atomic_write_json, now_iso
 from lfdbench.runner import exit_code_for
 
@@ -30,10 +31,14 @@ def upgrade(rec: dict) -> list[str]:
         cls = registry.get_class("method", method["name"])
         method.update(display_name=cls.label(), order=cls.order)
         added += ["method.display_name", "method.order"]
-    if "metrics" not in task:
-        described = registry.make("task", task["name"], task.get("params") or {}).describe()
-        task.update(described)
-        added += [f"task.{k}" for k in described]
+    if "citations" not in method:
+        method["citations"] = plugin_citations(registry.get_class("method", method["name"]))
+        added.append("method.citations")
+    described = registry.make("task", task["name"], task.get("params") or {}).describe()
+    for key, value in described.items():
+        if key not in task:
+            task[key] = value
+            added.append(f"task.{key}")
     if "exit_code" not in rec:
         rec["exit_code"] = exit_code_for(rec.get("failure_kind") if rec.get("status") == "failed"
                                          else None)
