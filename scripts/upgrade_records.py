@@ -1,9 +1,9 @@
 """Add the plugins' self-description to run records written before lfdbench recorded it.
 
 Since the plugin boundary (lfdbench 0.1, record schema unchanged) every run record carries
-what the report needs to print it: ``method.display_name`` and ``method.order``, the task's
-``metrics`` (unit, scale, direction), ``table_note`` and ``reference`` table, and the run's
-``exit_code``. Older records lack them. This script fills them in from the plugins as they
+what the report needs to print it: ``method.display_name``, ``method.order`` and
+``method.citations``, the task's ``metrics`` (unit, scale, direction), ``table_note``,
+``reference`` table, ``citations`` and ``data_licence``, and the run's ``exit_code``. Older records lack them. This script fills them in from the plugins as they
 are installed now, changes nothing else (no metric, parameter or timing), and says so in
 the record under ``upgraded``. Records that already have every field are left untouched.
 
