@@ -8,7 +8,6 @@ of the method per set, and hands the fitted models back to ``evaluate``.
 from __future__ import annotations
 
 import abc
-import inspect
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
@@ -16,7 +15,7 @@ import numpy as np
 
 from .demos import Demonstration
 from .errors import ContractError
-from .params import validate_params
+from .params import Parametrised
 
 
 @dataclass(frozen=True)
@@ -124,7 +123,7 @@ class EvalResult:
     notes: dict[str, str] = field(default_factory=dict)
 
 
-class Task(abc.ABC):
+class Task(Parametrised, abc.ABC):
     """Base class of every task plugin.
 
     The constructor only stores its keyword arguments (as for methods); its
@@ -147,14 +146,22 @@ class Task(abc.ABC):
         Parameter name -> constraint (:mod:`lfdbench.params`).
     table_note : str
         A sentence for the head of every table of this task (e.g. the protocol it follows).
+    citations : tuple of str
+        BibTeX entries to cite when the task is used: its protocol's paper and its
+        data sets (recorded with their keys; ``lfdbench cite``).
+    data_licence : str
+        Where the task's data (and models) come from and under which licence, as far
+        as it can be determined ("" if not stated).
     """
 
+    config_group: ClassVar[str] = "task"
     name: ClassVar[str] = ""
     display_name: ClassVar[str] = ""
     version: ClassVar[int] = 1
     metrics: ClassVar[tuple[MetricSpec, ...]] = ()
-    param_constraints: ClassVar[dict] = {}
     table_note: ClassVar[str] = ""
+    citations: ClassVar[tuple[str, ...]] = ()
+    data_licence: ClassVar[str] = ""
 
     @classmethod
     def metric_names(cls) -> tuple[str, ...]:
@@ -166,43 +173,21 @@ class Task(abc.ABC):
         marked = tuple(m.name for m in cls.metrics if m.headline)
         return marked or cls.metric_names()[:4]
 
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        names = []
-        for p in list(sig.parameters.values())[1:]:
-            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
-                raise ContractError(f"{cls.__name__}.__init__ must list its parameters explicitly "
-                                    f"(found *{p.name})")
-            names.append(p.name)
-        return names
-
-    @classmethod
-    def default_params(cls) -> dict[str, Any]:
-        """The constructor's defaults, by parameter name."""
-        sig = inspect.signature(cls.__init__)
-        return {name: sig.parameters[name].default for name in cls._param_names()}
-
-    def get_params(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self._param_names()}
-
-    def validate_params(self) -> "Task":
-        """Check every parameter against ``param_constraints``; raise ConfigError."""
-        validate_params("task", self.get_params(),
-                        type(self).param_constraints)
-        return self
-
     def reference_table(self) -> ReferenceTable | None:
         """Published numbers for this variant (e.g. the seed paper's Table 1 on Angle)."""
         return None
 
     def describe(self) -> dict[str, Any]:
         """What the report needs to print this task's runs: recorded in every run record."""
+        from .citations import plugin_citations
+
         ref = self.reference_table()
         return {"display_name": self.display_name or self.name,
                 "metrics": [m.as_dict() for m in self.metrics],
                 "table_note": self.table_note,
-                "reference": ref.as_dict() if ref is not None else None}
+                "reference": ref.as_dict() if ref is not None else None,
+                "citations": plugin_citations(type(self)),
+                "data_licence": self.data_licence}
 
     @property
     def task_id(self) -> str:
