@@ -29,9 +29,9 @@ progress: true         # stage display in interactive single runs
 
 hydra:
   run:
-    dir: ${output_root}/${name}/${lfd_job_id:}
+    dir: ${lfd_output_dir:}/${lfd_job_id:}     # ${output_root}/${name}, checked first
   sweep:
-    dir: ${output_root}/${name}
+    dir: ${lfd_output_dir:}
     subdir: ${lfd_job_id:}
   job:
     chdir: false

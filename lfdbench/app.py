@@ -35,8 +35,18 @@ def _job_id_resolver(*, _root_):
     return runner.job_id(_job_cfg_from_root(_root_))
 
 
+def _output_dir_resolver(*, _root_):
+    # ${output_root}/${name}, checked before Hydra makes a folder or writes a file
+    root = OmegaConf.select(_root_, "output_root")
+    name = OmegaConf.select(_root_, "name")
+    runner.check_execution_keys({k: OmegaConf.select(_root_, k) for k in runner.EXECUTION_KEYS})
+    return f"{root}/{name}"
+
+
 if not OmegaConf.has_resolver("lfd_job_id"):
     OmegaConf.register_new_resolver("lfd_job_id", _job_id_resolver)
+if not OmegaConf.has_resolver("lfd_output_dir"):
+    OmegaConf.register_new_resolver("lfd_output_dir", _output_dir_resolver)
 
 
 def progress_line(rec: dict, sweep_dir: Path | None, seconds: float) -> str:
@@ -98,7 +108,15 @@ def hydra_app(cfg: DictConfig):
             print(f"\r... {stage:<30}", end="", file=sys.stderr, flush=True)
 
     t0 = time.time()
-    rec = runner.run_job(job_cfg, job_dir, on_stage=on_stage)
+    try:
+        rec = runner.run_job(job_cfg, job_dir, on_stage=on_stage)
+    except runner.OutputError as exc:
+        if not multirun:
+            raise  # one line and exit code 6 (lfdbench.cli)
+        # not a failure of the job: no record; the sweep goes on and exits 6 (hydra_callbacks)
+        print(f"lfdbench: error: {exc} (job not recorded; it is redone by a rerun)",
+              file=sys.stderr, flush=True)
+        return "unrecorded"
     if interactive:
         print("\r" + " " * 40 + "\r", end="", file=sys.stderr, flush=True)
     line = progress_line(rec, job_dir.parent if multirun else None, time.time() - t0)

@@ -21,7 +21,7 @@ from .errors import ConfigError, LfdBenchError
 SUBCOMMANDS = ("list", "check-method", "check-task", "report", "index")
 #: OSErrors that mean "the outputs cannot be written here" (exit code 6)
 OUTPUT_ERRNOS = (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC,
-                 errno.EDQUOT, errno.EISDIR)
+                 errno.EDQUOT, errno.EISDIR, errno.ENOENT)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,6 +50,9 @@ def _run_hydra(argv: list[str]) -> int:
     # raises instead, so the errors below get one clear line and their exit code.
     user_full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ["HYDRA_FULL_ERROR"] = "1"
+    from . import hydra_callbacks
+
+    hydra_callbacks.reset_sweep_exit_code()
     try:
         hydra_app()
     except SystemExit as exc:
@@ -58,13 +61,26 @@ def _run_hydra(argv: list[str]) -> int:
         print(f"lfdbench: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except Exception as exc:
+        cause = _lfdbench_cause(exc)  # e.g. a bad name, found while Hydra resolves its folders
+        if cause is not None:
+            print(f"lfdbench: error: {cause}", file=sys.stderr)
+            return cause.exit_code
         if user_full_error:
             raise
         return _report_hydra_error(exc)
     finally:
         if not user_full_error:
             os.environ.pop("HYDRA_FULL_ERROR", None)
-    return 0
+    return hydra_callbacks.sweep_exit_code()  # 6 if a job's outputs could not be written, ...
+
+
+def _lfdbench_cause(exc: BaseException) -> LfdBenchError | None:
+    seen = 0
+    while exc is not None and seen < 20:
+        if isinstance(exc, LfdBenchError):
+            return exc
+        exc, seen = exc.__cause__ or exc.__context__, seen + 1
+    return None
 
 
 def _report_hydra_error(exc: Exception) -> int:

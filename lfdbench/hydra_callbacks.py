@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -13,11 +14,29 @@ from hydra.core.override_parser.types import Glob
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from .errors import OutputError
-from .records import atomic_write_json, machine_summary, now_iso
+from .errors import LfdBenchError, OutputError
+from .records import atomic_write_json, job_lock, machine_summary, now_iso
 
 #: the sweep's manifest in its folder: command, job count, start, and at the end its wall time
 MANIFEST = ".lfdbench_sweep.json"
+
+#: what the command exits with after a sweep (set by the end-of-sweep callback; see lfdbench.cli)
+_SWEEP_EXIT = {"code": 0}
+
+
+def reset_sweep_exit_code():
+    _SWEEP_EXIT["code"] = 0
+
+
+def sweep_exit_code() -> int:
+    """0, or the exit code of what went wrong at the end of the last sweep in this process."""
+    return _SWEEP_EXIT["code"]
+
+
+def _fail_sweep(code: int, message: str):
+    print(f"lfdbench: error: {message}", file=sys.stderr, flush=True)
+    if _SWEEP_EXIT["code"] in (0, 1) or code == OutputError.exit_code:
+        _SWEEP_EXIT["code"] = code
 
 
 def count_sweep_jobs(config: DictConfig) -> int | None:
@@ -56,23 +75,32 @@ class SweepReport(Callback):
     """Writes ``.lfdbench_sweep.json`` at the start and the tables at the end of a sweep."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        sweep_dir = Path(config.hydra.sweep.dir)
+        reset_sweep_exit_code()
+        try:
+            sweep_dir = Path(config.hydra.sweep.dir)
+        except Exception:  # a bad name or setting: the sweeper reports it, once, next
+            return
         try:
             (sweep_dir / ".lfdbench_progress").unlink(missing_ok=True)
         except OSError:  # an unusable folder is reported once, by the sweeper, next
             pass
         self._started = time.time()
+        self._run_id = f"{os.getpid()}@{self._started:.6f}"
         command = "lfdbench " + " ".join(sys.argv[1:])
-        try:  # other experiments writing into this folder (e.g. iiwa_fig6 + iiwa_fig6_vfp) stay listed
-            before = json.loads((sweep_dir / MANIFEST).read_text())
-            earlier = [m for m in before.pop("earlier", []) + [before]
-                       if _sweep_key(m.get("command", "")) != _sweep_key(command)]
-        except (OSError, ValueError, AttributeError):
-            earlier = []
         try:
-            atomic_write_json(sweep_dir / MANIFEST,
-                              {"n_jobs": count_sweep_jobs(config), "command": command,
-                               "started": now_iso(), "earlier": earlier})
+            with _manifest_lock(sweep_dir):
+                try:  # other experiments in this folder (e.g. iiwa_fig6 + iiwa_fig6_vfp) stay listed
+                    before = json.loads((sweep_dir / MANIFEST).read_text())
+                    # so does a run of the same command that is still going (it records its own)
+                    earlier = [m for m in before.pop("earlier", []) + [before]
+                               if _sweep_key(m.get("command", "")) != _sweep_key(command)
+                               or _running(m)]
+                except (OSError, ValueError, AttributeError, TypeError):
+                    earlier = []
+                atomic_write_json(sweep_dir / MANIFEST,
+                                  {"n_jobs": count_sweep_jobs(config), "command": command,
+                                   "started": now_iso(), "run_id": self._run_id,
+                                   "earlier": earlier})
         except OutputError:  # the sweeper's own folder creation reports it, once, next
             pass
 
@@ -84,13 +112,80 @@ class SweepReport(Callback):
         started = getattr(self, "_started", None)
         if started is not None and manifest.is_file():
             try:
-                made = json.loads(manifest.read_text())
                 launcher = config.hydra.get("launcher") or {}
-                made.update(finished=now_iso(), wall_s=round(time.time() - started, 1),
+                mine = dict(finished=now_iso(), wall_s=round(time.time() - started, 1),
                             workers=launcher.get("n_jobs"), machine=machine_summary())
-                atomic_write_json(manifest, made)
-            except (OSError, ValueError, OutputError) as exc:
+                with _manifest_lock(sweep_dir):
+                    made = json.loads(manifest.read_text())
+                    _record_wall_time(made, getattr(self, "_run_id", None), mine)
+                    atomic_write_json(manifest, made)
+            except (OSError, ValueError, OutputError, AttributeError, TypeError) as exc:
                 print(f"lfdbench: could not record the sweep's wall time: {exc}", file=sys.stderr)
-        written = write_report(sweep_dir)
+        if started is not None:
+            unrecorded = unrecorded_jobs(sweep_dir, started)
+            if unrecorded:
+                _fail_sweep(OutputError.exit_code,
+                            f"{len(unrecorded)} job(s) of this sweep have no record because their "
+                            f"outputs could not be written ({', '.join(unrecorded[:3])}"
+                            + (", ..." if len(unrecorded) > 3 else "") + "); free space or fix "
+                            "the folder and run the same command again to redo exactly those")
+        try:
+            written = write_report(sweep_dir)
+        except Exception as exc:  # Hydra would reduce it to a warning and exit 0
+            _fail_sweep(exc.exit_code if isinstance(exc, LfdBenchError) else 1,
+                        f"the end-of-sweep report failed ({type(exc).__name__}: {exc}); the "
+                        f"tables under {sweep_dir} are not up to date")
+            return
         for path in written:
             print(f"wrote {path}")
+
+
+def _manifest_lock(sweep_dir: Path):
+    """The sweep folder's lock (``.lfdbench.lock`` there), held while the manifest is rewritten."""
+    return job_lock(sweep_dir)
+
+
+def _running(entry: dict) -> bool:
+    """Whether a manifest entry belongs to a sweep that has not finished and whose process lives."""
+    if not isinstance(entry, dict) or entry.get("finished"):
+        return False
+    try:
+        pid = int(str(entry.get("run_id", "")).split("@")[0])
+        os.kill(pid, 0)
+        return pid != os.getpid()
+    except (ValueError, ProcessLookupError):
+        return False
+    except PermissionError:
+        return True
+
+
+def _record_wall_time(made: dict, run_id, mine: dict):
+    """Put this sweep's end into its own manifest entry, wherever a concurrent sweep moved it."""
+    if made.get("run_id") == run_id or run_id is None:
+        made.update(mine)
+        return
+    for entry in made.get("earlier") or []:
+        if isinstance(entry, dict) and entry.get("run_id") == run_id:
+            entry.update(mine)
+            return
+    made.setdefault("earlier", []).append({"command": "lfdbench " + " ".join(sys.argv[1:]),
+                                           "run_id": run_id, **mine})
+
+
+def unrecorded_jobs(sweep_dir: Path, since: float) -> list[str]:
+    """Job folders whose job ran in this sweep (took its lock since ``since``) but left no
+    complete record: their outputs could not be written. A job still held by another run is not
+    counted."""
+    from .records import lock_held, lock_taken_since
+    from .runner import finished_record
+
+    out = []
+    try:
+        folders = sorted(p for p in sweep_dir.iterdir() if p.is_dir())
+    except OSError:
+        return out
+    for folder in folders:
+        if lock_taken_since(folder, since) and not lock_held(folder) and \
+                finished_record(folder) is None:
+            out.append(folder.name)
+    return out

@@ -1,16 +1,26 @@
 """Run one job: build the task and the method, fit, evaluate, write records.
 
-A job works in its own folder and writes, atomically, ``model.pkl`` (one per
-fit set: ``model.pkl`` for a single set, ``model-<set>.pkl`` otherwise),
-``rollouts.npz`` and, last, ``run.json``, which marks the job complete. A job
-that raises, diverges, returns a non-finite model or exceeds its time limit is
-recorded as failed with its reason; it never raises into the sweep.
+A job works in its own folder, holding its lock (:func:`lfdbench.records.job_lock`),
+and writes, atomically, ``model.pkl`` (one per fit set: ``model.pkl`` for a
+single set, ``model-<set>.pkl`` otherwise), ``rollouts.npz``, figures and, last,
+``run.json``, which lists every other file with its size and sha256 and marks
+the job complete. A job that raises, diverges, returns a non-finite model, exits
+or exceeds its time limit is recorded as failed with its reason; it never raises
+into the sweep. The one exception is a failure to write the outputs
+(:class:`OutputError`): that is no failure of the method, so no record is
+written and :func:`run_job` raises it; a rerun redoes the job.
+
+A job with a time limit runs in a forked process that leads its own process
+group; the time limit, and the job's end, kill the whole group, so nothing the
+job started outlives it.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
+import math
 import multiprocessing as mp
 import os
 import random
@@ -25,10 +35,13 @@ from typing import Callable
 import numpy as np
 
 from . import registry
-from .errors import ConfigError, FitFailed, InvalidDemonstrationError, LfdBenchError, OutputError
+from .errors import (ConfigError, ContractError, FitFailed, InvalidDemonstrationError,
+                     LfdBenchError, OutputError)
 from .integrate import IntegratorSettings
-from .records import (RUN_SCHEMA, CorruptRecordError, atomic_write_json, atomic_write_npz,
-                      environment_info, now_iso, read_run_record, to_jsonable)
+from .records import (FULL_DISK_ERRNOS, RECORD_FORMAT, RUN_SCHEMA, CorruptRecordError,
+                      artefact_entry, atomic_write_json, atomic_write_npz, check_artefacts,
+                      environment_info, job_lock, now_iso, output_error, read_run_record,
+                      remove_stale_temps, schema_problem, to_jsonable)
 
 #: config keys that steer execution but do not change a job's result
 EXECUTION_KEYS = ("force", "retry_failed", "timeout_s", "name", "output_root", "figures",
@@ -129,11 +142,44 @@ def _task_id(job_cfg: dict) -> str | None:
 
 
 def finished_record(job_dir: Path) -> dict | None:
-    """The complete record in ``job_dir``, or None if absent or corrupt."""
+    """The complete record in ``job_dir``, or None if absent, corrupt or unfinished.
+
+    Unfinished: a file the record lists is missing or changed (size, sha256).
+    A record without an artefact list (written before they were listed) is
+    complete as it stands.
+    """
     try:
-        return read_run_record(Path(job_dir) / "run.json")
+        rec = read_run_record(Path(job_dir) / "run.json")
     except (FileNotFoundError, CorruptRecordError):
         return None
+    if check_artefacts(job_dir, rec) is not None:
+        return None
+    return rec
+
+
+#: the longest time limit accepted (30 days; beyond, timers overflow)
+MAX_TIMEOUT_S = 30 * 24 * 3600.0
+
+
+def check_output_name(name, what: str = "name"):
+    """Reject a ``name`` that would put outputs outside ``output_root``.
+
+    A name is one or more folder names joined by ``/``: no ``..`` or ``.``, no
+    absolute path, no empty part, no control characters or backslashes.
+    """
+    if name is None:
+        return
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{what} must be a non-empty folder name, got {name!r}")
+    bad = [c for c in name if ord(c) < 32 or ord(c) == 127 or c == "\\"]
+    if bad:
+        raise ConfigError(f"{what} must not contain control characters or backslashes, "
+                          f"got {name!r}")
+    if name.startswith("/") or name.startswith("~"):
+        raise ConfigError(f"{what} must be a folder name relative to output_root, got {name!r}")
+    if any(part in ("", ".", "..") for part in name.split("/")):
+        raise ConfigError(f"{what} must stay inside output_root (no '..', '.' or empty parts), "
+                          f"got {name!r}")
 
 
 def check_execution_keys(job_cfg: dict):
@@ -144,9 +190,10 @@ def check_execution_keys(job_cfg: dict):
     """
     timeout = job_cfg.get("timeout_s")
     if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
-                                or not 0 <= timeout < float("inf")):
-        raise ConfigError(f"timeout_s must be a number of seconds >= 0 (0: no limit), "
-                          f"got {timeout!r}")
+                                or not (math.isfinite(timeout) and 0 <= timeout <= MAX_TIMEOUT_S)):
+        raise ConfigError(f"timeout_s must be a number of seconds from 0 (no limit) to "
+                          f"{MAX_TIMEOUT_S:g} (30 days), got {timeout!r}")
+    check_output_name(job_cfg.get("name"))
     for key in ("force", "retry_failed", "figures", "save_rollouts"):
         value = job_cfg.get(key)
         if value is not None and not isinstance(value, bool):
@@ -179,51 +226,113 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
     job_dir = Path(job_dir)
     check_execution_keys(job_cfg)
     spec = JobSpec.from_config(job_cfg)
-    existing = finished_record(job_dir)
-    if existing is not None and not job_cfg.get("force", False):
-        rerun_failed = job_cfg.get("retry_failed", False) and existing["status"] == "failed"
-        same_job = existing.get("job_hash") == spec.hash and \
-            (existing.get("task") or {}).get("id") == spec.task_id
-        if same_job and not rerun_failed:
-            existing["_reused"] = True
-            return existing
-    job_dir.mkdir(parents=True, exist_ok=True)
-    (job_dir / "run.json").unlink(missing_ok=True)  # a stale or corrupt record is redone
-    for stale in job_dir.glob(".*.tmp"):  # left by a job killed while writing
-        stale.unlink(missing_ok=True)
+    reused = _reusable(spec, job_cfg, job_dir)
+    if reused is not None:
+        return reused
+    try:
+        job_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(job_dir, exc) from None
+    with job_lock(job_dir, on_wait=lambda pid: _say_waiting(spec, pid)) as waited:
+        # the record as it is now that no other run works on this job: one that run just
+        # wrote is its result, whatever force or retry_failed say
+        reused = _reusable(spec, {**job_cfg, "force": False, "retry_failed": False} if waited
+                           else job_cfg, job_dir)
+        if reused is not None:
+            return reused
+        try:
+            (job_dir / "run.json").unlink(missing_ok=True)  # a stale or corrupt record is redone
+        except OSError as exc:
+            raise output_error(job_dir / "run.json", exc) from None
+        remove_stale_temps(job_dir)  # left by a job killed while writing (never a live writer's)
+        return _run_locked(spec, job_cfg, job_dir, on_stage)
 
+
+def _reusable(spec: JobSpec, job_cfg: dict, job_dir: Path) -> dict | None:
+    """The record in ``job_dir`` if this run reuses it, else None."""
+    existing = finished_record(job_dir)
+    if existing is None or job_cfg.get("force", False):
+        return None
+    if existing.get("failure_kind") == "OutputError":
+        return None  # recorded before output failures stopped being job failures: redo it
+    rerun_failed = job_cfg.get("retry_failed", False) and existing["status"] == "failed"
+    same_job = existing.get("job_hash") == spec.hash and \
+        (existing.get("task") or {}).get("id") == spec.task_id
+    if same_job and not rerun_failed:
+        existing["_reused"] = True
+        return existing
+    return None
+
+
+def _say_waiting(spec: JobSpec, pid: int | None):
+    who = f" (pid {pid})" if pid else ""
+    print(f"lfdbench: job {spec.id} is being run by another lfdbench process{who}; "
+          "waiting for it to finish", file=sys.stderr, flush=True)
+
+
+def _run_locked(spec: JobSpec, job_cfg: dict, job_dir: Path, on_stage) -> dict:
     timeout = float(job_cfg.get("timeout_s") or 0)
     started = time.time()
     if timeout <= 0:
         return execute_job(spec, job_dir, on_stage=on_stage)
 
     ctx = mp.get_context("fork")
-    proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid()), daemon=False)
+    reader, writer = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid(), writer),
+                       daemon=False)
     proc.start()
-    proc.join(timeout)
-    if proc.is_alive():
-        _kill(proc)
+    writer.close()
+    try:
+        proc.join(timeout)
+        timed_out = proc.is_alive()
+        if timed_out:
+            _kill_group(proc.pid)
+            proc.join(5)
+    finally:
+        # whatever the job started goes with it (also when this process is interrupted)
+        _kill_group(proc.pid)
+        if proc.is_alive():
+            proc.join(5)
+    try:  # the child's OutputError message, if it sent one (EOF otherwise)
+        message = reader.recv() if reader.poll() else None
+    except (EOFError, OSError):
+        message = None
+    reader.close()
+    if timed_out:
         return _write_failure(spec, job_dir, "timeout",
                               f"job exceeded its time limit of {timeout:g} s and was stopped",
                               started)
     record = finished_record(job_dir)
     if record is None:
         code = proc.exitcode
+        if code == OutputError.exit_code and message:
+            raise OutputError(message)
         why = (f"worker process died with signal {-code}" if code is not None and code < 0
                else f"worker process exited with code {code} without a record")
         return _write_failure(spec, job_dir, "crashed", why, started)
     return record
 
 
-def _child(spec: JobSpec, job_dir: str, parent_pid: int):
+def _child(spec: JobSpec, job_dir: str, parent_pid: int, conn):
+    code = 0
+    try:
+        os.setsid()  # the job's own process group: a timeout kills all it started
+    except OSError:
+        pass
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     _die_with_parent(parent_pid)
     try:
         execute_job(spec, Path(job_dir))
+    except OutputError as exc:  # no record: the parent raises it
+        code = OutputError.exit_code
+        try:
+            conn.send(str(exc))
+        except OSError:
+            pass
     finally:
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(0)
+        os._exit(code)
 
 
 def _die_with_parent(parent_pid: int):
@@ -243,14 +352,18 @@ def _die_with_parent(parent_pid: int):
         os._exit(1)
 
 
-def _kill(proc):
-    proc.kill()
-    proc.join(5)
+def _kill_group(pgid: int):
+    """SIGKILL every process in the job's process group (its leader is the job process)."""
+    try:
+        os.killpg(pgid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 #: exit code of a single run, by failure kind (see lfdbench/cli.py); anything else is 1
 EXIT_CODES = {"invalid_config": ConfigError.exit_code,
               "InvalidDemonstrationError": InvalidDemonstrationError.exit_code,
+              "ContractError": ContractError.exit_code,
               "OutputError": OutputError.exit_code}
 
 
@@ -266,8 +379,10 @@ def exit_code_for(failure_kind: str | None) -> int:
 def _base_record(spec: JobSpec) -> dict:
     method_cfg = spec.cfg.get("method") or {}
     task_cfg = spec.cfg.get("task") or {}
+    seed = spec.cfg.get("seed")
     return {
         "schema": RUN_SCHEMA,
+        "record_format": RECORD_FORMAT,
         "job_id": spec.id,
         "job_hash": spec.hash,
         "status": None,
@@ -275,12 +390,13 @@ def _base_record(spec: JobSpec) -> dict:
         "error": None,
         "exit_code": None,
         "config": spec.cfg,
-        "seed": spec.cfg.get("seed"),
-        "method": {"name": method_cfg.get("name"),
+        # as given (a failed job records a wrong one), but always a scalar
+        "seed": seed if seed is None or isinstance(seed, (str, int, float, bool)) else repr(seed),
+        "method": {"name": _name_or_none(method_cfg.get("name")),
                    "params": {k: v for k, v in method_cfg.items() if k != "name"}},
         # the id also in records the parent writes for a timed-out or crashed job, so the
         # report puts them in their task's table
-        "task": {"name": task_cfg.get("name"), "id": spec.task_id,
+        "task": {"name": _name_or_none(task_cfg.get("name")), "id": spec.task_id,
                  "params": {k: v for k, v in task_cfg.items() if k != "name"}},
         "metrics": {},
         "metric_notes": {},
@@ -288,6 +404,10 @@ def _base_record(spec: JobSpec) -> dict:
         "environment": environment_info(),
         "started": now_iso(),
     }
+
+
+def _name_or_none(name):
+    return None if name is None or name == "" else str(name)
 
 
 def _describe_plugins(rec: dict, spec: JobSpec):
@@ -335,13 +455,39 @@ def execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
         return _execute_job(spec, Path(job_dir), on_stage=on_stage)
 
 
+class _PluginExit(Exception):
+    """A plugin raised SystemExit or KeyboardInterrupt (not a real Ctrl-C)."""
+
+
 def _execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
+    """Run the job, turning SystemExit and KeyboardInterrupt raised by plugin code into a
+    recorded failure (``failure_kind`` "exit"); a real Ctrl-C (SIGINT) still stops the run."""
+    interrupted = []
+    previous = None
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        def on_sigint(signum, frame):
+            interrupted.append(signum)
+            raise KeyboardInterrupt
+
+        try:
+            previous = signal.signal(signal.SIGINT, on_sigint)
+        except ValueError:  # not the main thread: no handler of ours
+            previous = None
+    try:
+        return _execute_job_body(spec, job_dir, on_stage, interrupted)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _execute_job_body(spec: JobSpec, job_dir: Path, on_stage, interrupted: list) -> dict:
     stage = on_stage or (lambda s: None)
     t_start = time.time()
     job_cfg = spec.cfg
     rec = _base_record(spec)
     _describe_plugins(rec, spec)
     seed = job_cfg.get("seed", 0)
+    written: list[Path] = []
     try:
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ConfigError(f"seed must be an integer, got {seed!r}")
@@ -400,13 +546,29 @@ def _execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
         rec["details"] = result.details
 
         for set_name, model in models.items():
-            model.save(job_dir / _model_file(set_name, len(models)))
+            written.append(model.save(job_dir / _model_file(set_name, len(models))))
         if job_cfg.get("save_rollouts", True) and result.arrays:
-            atomic_write_npz(job_dir / "rollouts.npz", result.arrays)
+            written.append(atomic_write_npz(job_dir / "rollouts.npz", result.arrays))
         if job_cfg.get("figures", True):
             stage("figures")
             rec["figures"] = _write_figures(task, models, fit_demos, result, job_dir, rec)
+            written += [job_dir / f for f in rec["figures"]]
         rec["status"] = "ok"
+    except OutputError:
+        raise  # the outputs, not the method, failed: no record (see run_job)
+    except OSError as exc:
+        if exc.errno in FULL_DISK_ERRNOS:  # a plugin's own write met a full disk
+            raise output_error(exc.filename or job_dir, exc) from None
+        rec.update(status="failed", failure_kind="exception",
+                   error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
+    except (SystemExit, KeyboardInterrupt) as exc:
+        if interrupted:
+            raise  # a real Ctrl-C stops the run
+        what = (f"sys.exit({exc.code!r})" if isinstance(exc, SystemExit)
+                else "KeyboardInterrupt")
+        rec.update(status="failed", failure_kind="exit",
+                   error=f"the job's plugin code raised {what}; the job was stopped and the "
+                         "sweep goes on", traceback=traceback.format_exc())
     except FitFailed as exc:
         rec.update(status="failed", failure_kind=f"fit_failed:{exc.status}", error=exc.message)
         rec["method"].setdefault("fit_info", {})["failure"] = to_jsonable(exc.info)
@@ -418,7 +580,7 @@ def _execute_job(spec: JobSpec, job_dir: Path, *, on_stage=None) -> dict:
     except Exception as exc:
         rec.update(status="failed", failure_kind="exception",
                    error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
-    return _finish(rec, job_dir, t_start)
+    return _finish(rec, job_dir, t_start, written if rec["status"] == "ok" else ())
 
 
 def _model_file(set_name: str, n_sets: int) -> str:
@@ -431,26 +593,61 @@ def _write_figures(task, models, fit_demos, result, job_dir: Path, rec: dict) ->
     try:
         paths += task.write_figures(models, result, job_dir)
     except Exception as exc:
+        _raise_if_output_error(exc, job_dir)
         errors.append(f"{type(exc).__name__}: {exc}")
     for set_name, model in models.items():
         folder = job_dir if len(models) == 1 else job_dir / f"figures-{set_name}"
         try:
             paths += model.write_figures(fit_demos[set_name], folder) or []
         except Exception as exc:
+            _raise_if_output_error(exc, folder)
             errors.append(f"{set_name}: {type(exc).__name__}: {exc}")
     if errors:
         rec["figures_error"] = "; ".join(errors)
     return [str(Path(p).relative_to(job_dir)) for p in paths]
 
 
-def _finish(rec: dict, job_dir: Path, t_start: float | None) -> dict:
+def _raise_if_output_error(exc: Exception, folder: Path):
+    """A figure never fails a job, but a full disk while writing one is an output failure."""
+    if isinstance(exc, OutputError):
+        raise exc
+    if isinstance(exc, OSError) and exc.errno in FULL_DISK_ERRNOS:
+        raise output_error(exc.filename or folder, exc) from None
+
+
+def _finish(rec: dict, job_dir: Path, t_start: float | None, written=()) -> dict:
+    """Write ``run.json`` last, listing every file the job wrote (size, sha256).
+
+    A record that would not fit the record schema (a plugin returned a metric
+    no table can show, say) is written as a failure naming the field instead,
+    so that no run.json is ever one its readers reject.
+    """
+    job_dir = Path(job_dir)
     if t_start is not None:
         rec["timings"]["total_s"] = time.time() - t_start
+    artefacts = {}
+    for path in written:
+        path = Path(path)
+        try:
+            artefacts[str(path.relative_to(job_dir))] = artefact_entry(path)
+        except (OSError, ValueError):
+            pass  # a figure a plugin reported but did not write: nothing to check
+    rec["artefacts"] = artefacts
     rec["exit_code"] = exit_code_for(rec.get("failure_kind") if rec["status"] == "failed" else None)
     rec["finished"] = now_iso()
     rec["complete"] = True
     rec = to_jsonable(rec)
-    atomic_write_json(Path(job_dir) / "run.json", rec)
+    problem = schema_problem(rec)
+    if problem is not None:
+        rec.update(status="failed", failure_kind="ContractError", metrics={}, metric_notes={},
+                   details=None, certificate=None, figures=None,
+                   error=f"the job's run record does not fit the record schema ({problem}); "
+                         "a plugin returned a value of the wrong kind",
+                   exit_code=ContractError.exit_code)
+        rec = to_jsonable(rec)
+        if schema_problem(rec) is not None:  # a wrong kind outside what a plugin fills in
+            raise LfdBenchError(f"cannot make a valid run record for {rec['job_id']}: {problem}")
+    atomic_write_json(job_dir / "run.json", rec)
     return rec
 
 
@@ -490,8 +687,12 @@ def _check_finite_model(model, demos, set_name: str):
     else:
         X = np.vstack([d.x[:: max(1, d.n_steps // 100)] for d in demos])
         with np.errstate(all="ignore"):
-            V = np.asarray(model.predict(X), float)
-        ok = V.shape == X.shape and np.all(np.isfinite(V))
+            V = np.asarray(model.predict(X))
+        if V.dtype.kind != "f" or V.shape != X.shape:
+            raise ContractError(f"the fitted model for {set_name!r}: predict must return real "
+                                f"floating-point velocities of shape {X.shape}, got "
+                                f"{V.dtype} of shape {V.shape}")
+        ok = bool(np.all(np.isfinite(V)))
     if not ok:
         raise _FitFailed("nonfinite_model",
                          f"the fitted model for {set_name!r} gives NaN or inf velocities at the "

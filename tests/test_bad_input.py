@@ -258,10 +258,15 @@ def test_any_non_integer_seed_is_rejected(tmp_path_factory, seed):
 
 
 @pytest.mark.parametrize("where,value,message", [
-    ("timeout_s", "soon", "timeout_s must be a number of seconds >= 0"),
-    ("timeout_s", -5, "timeout_s must be a number of seconds >= 0"),
-    ("timeout_s", float("inf"), "timeout_s must be a number of seconds >= 0"),
+    ("timeout_s", "soon", "timeout_s must be a number of seconds from 0"),
+    ("timeout_s", -5, "timeout_s must be a number of seconds from 0"),
+    ("timeout_s", float("inf"), "timeout_s must be a number of seconds from 0"),
+    ("timeout_s", 1e300, "timeout_s must be a number of seconds from 0"),
+    ("timeout_s", float("nan"), "timeout_s must be a number of seconds from 0"),
     ("force", "maybe", "force must be true or false"),
+    ("name", "../../escape", "name must stay inside output_root"),
+    ("name", "/abs/path", "name must be a folder name relative to output_root"),
+    ("name", "a\nb", "name must not contain control characters"),
 ])
 def test_bad_execution_settings_raise_and_leave_records_alone(tmp_path, where, value, message):
     census.bad_input(f"bad value for {where}")
