@@ -149,6 +149,7 @@ def _check_predict(ctx: _Context) -> str:
         assert ctx.cls.time_indexed, "only time-indexed methods may leave predict undefined"
         return "not defined (time-indexed method); rollouts give the velocity"
     assert V.shape == X.shape, f"predict returned shape {V.shape} for input {X.shape}"
+    assert V.dtype.kind == "f", f"predict must return real floating-point values, got {V.dtype}"
     assert np.all(np.isfinite(V)), "predict returned non-finite values on training states"
     single = np.vstack([np.asarray(model.predict(X[i:i + 1])) for i in range(len(X))])
     assert np.allclose(single, V, rtol=1e-7, atol=1e-9), \

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import LfdBenchError
-from .records import CorruptRecordError, atomic_write_text, read_run_record
+from .records import CorruptRecordError, atomic_write_text, check_artefacts, read_run_record
 
 
 def collect_records(folder) -> tuple[list[dict], list[str]]:
@@ -38,6 +38,10 @@ def collect_records(folder) -> tuple[list[dict], list[str]]:
             rec = read_run_record(path)
         except CorruptRecordError as exc:
             problems.append(str(exc))
+            continue
+        unfinished = check_artefacts(path.parent, rec)  # a listed file missing or changed
+        if unfinished:
+            problems.append(f"{path}: unfinished job ({unfinished}); a rerun redoes it")
             continue
         rec["_path"] = str(path.parent)
         records.append(rec)

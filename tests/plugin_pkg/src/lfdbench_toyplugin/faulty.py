@@ -1,6 +1,8 @@
 """A method that misbehaves on request, for lfdbench's fault-tolerance tests."""
 
 import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -14,13 +16,18 @@ class ToyFaulty(Method):
     Modes: ``ok`` (a working field), ``raise`` (fit raises RuntimeError),
     ``fitfailed`` (fit raises FitFailed("infeasible", ...)), ``nanfield`` (predict
     returns NaN), ``diverge`` (x' = +rate x^3), ``hang`` (fit sleeps
-    ``hang_s``), ``crash`` (the process kills itself during fit).
+    ``hang_s``), ``crash`` (the process kills itself during fit), ``exit`` (fit calls
+    ``sys.exit(0)``), ``spawn`` (fit starts ``sleep 300`` in a subprocess, writes its pid
+    to ``$TOY_SPAWN_PIDFILE`` and hangs ``hang_s``), ``slow`` (fit appends a line to
+    ``$TOY_FIT_LOG``, sleeps ``hang_s`` and succeeds), ``complex`` / ``string``
+    (predict returns complex or string velocities).
     """
 
     name = "toy_faulty"
-    version = "0.3.0"
+    version = "0.4.0"
     param_constraints = {
-        "mode": Options(["ok", "raise", "fitfailed", "nanfield", "diverge", "hang", "crash"]),
+        "mode": Options(["ok", "raise", "fitfailed", "nanfield", "diverge", "hang", "crash",
+                         "exit", "spawn", "slow", "complex", "string"]),
         "rate": Interval(float, 0, None, closed="neither"),
         "hang_s": Interval(float, 0, None),
     }
@@ -40,6 +47,17 @@ class ToyFaulty(Method):
             time.sleep(float(self.hang_s))
         if self.mode == "crash":
             os.kill(os.getpid(), 9)
+        if self.mode == "exit":
+            sys.exit(0)
+        if self.mode == "spawn":
+            child = subprocess.Popen(["sleep", "300"])
+            with open(os.environ["TOY_SPAWN_PIDFILE"], "w") as fh:
+                fh.write(str(child.pid))
+            time.sleep(float(self.hang_s))
+        if self.mode == "slow":
+            with open(os.environ["TOY_FIT_LOG"], "a") as fh:
+                fh.write(f"{os.getpid()} rate={self.rate}\n")
+            time.sleep(float(self.hang_s))
         self.rate_ = float(self.rate)
         self.fit_info_ = {"mode": self.mode}
         return self
@@ -51,4 +69,8 @@ class ToyFaulty(Method):
             return np.full_like(X, np.nan)
         if self.mode == "diverge":
             return self.rate_ * X ** 3
+        if self.mode == "complex":
+            return (-self.rate_ * X).astype(complex)
+        if self.mode == "string":
+            return (-self.rate_ * X).astype(str)
         return -self.rate_ * X
