@@ -142,6 +142,12 @@ class SweepReport(Callback):
 
 def _manifest_lock(sweep_dir: Path):
     """The sweep folder's lock (``.lfdbench.lock`` there), held while the manifest is rewritten."""
+    from .records import output_error
+
+    try:
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(sweep_dir, exc) from None
     return job_lock(sweep_dir)
 
 

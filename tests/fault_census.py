@@ -1,7 +1,9 @@
 """Fault census: how many faults the fault-tolerance tests inject and survive.
 
-The tests in ``test_faults.py``, ``test_bad_input.py`` and ``test_determinism.py``
-report what they do through :data:`census`:
+The tests in ``test_faults.py``, ``test_bad_input.py``, ``test_determinism.py`` and
+``test_reliability.py`` (issue #13: a real full tmpfs, two runs into one folder, malformed
+records and artefacts, job isolation, output names and roots) report what they do through
+:data:`census`:
 
 - ``with census.fault("label"):`` counts one injected fault, and one survived
   fault if the block (which holds the test's assertions about it) passes;
@@ -13,7 +15,7 @@ report what they do through :data:`census`:
 The first test to use the census registers a small pytest plugin that prints
 the totals at the end of the run and writes them to
 ``.pytest_cache/fault_census.json``. ``python tests/fault_census.py`` runs the
-three test files and prints the figures (``--last`` prints the last run's).
+four test files and prints the figures (``--last`` prints the last run's).
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ import pytest
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 CENSUS_FILE = REPO / ".pytest_cache" / "fault_census.json"
-TEST_FILES = ("test_faults.py", "test_bad_input.py", "test_determinism.py")
+TEST_FILES = ("test_faults.py", "test_bad_input.py", "test_determinism.py",
+              "test_reliability.py")
 
 
 class Census:
