@@ -17,7 +17,6 @@ job started outlives it.
 
 from __future__ import annotations
 
-import errno
 import hashlib
 import json
 import math
