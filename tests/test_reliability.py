@@ -516,9 +516,14 @@ def test_solver_pins_match_the_versions_the_committed_records_name():
     paths = sorted((REPO / "results").glob("*/*/run.json"))
     if not paths:
         pytest.skip("no committed results")
+    recs = [json.loads(p.read_text()) for p in paths]
     for solver in ("scs", "clarabel"):
         assert solver in pins, f"{solver} is not pinned in pyproject.toml"
-        named = {json.loads(p.read_text())["environment"]["packages"].get(solver) for p in paths}
+        # the runs whose numbers the solver made (a record also names solvers it never called)
+        used = [r for r in recs if str((r["method"].get("params") or {}).get("solver", "")).lower()
+                == solver]
+        assert used, f"no committed run used {solver}"
+        named = {r["environment"]["packages"].get(solver) for r in used}
         assert named == {pins[solver]}, (solver, named, pins[solver])
     # and every new record names the versions it ran with
     env = records.environment_info()["packages"]
