@@ -1,8 +1,8 @@
 hydra:
   run:
-    dir: ${output_root}/${name}/${lfd_job_id:}
+    dir: ${lfd_output_dir:}/${lfd_job_id:}
   sweep:
-    dir: ${output_root}/${name}
+    dir: ${lfd_output_dir:}
     subdir: ${lfd_job_id:}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -115,12 +115,11 @@ hydra:
     hydra: []
     task:
     - +experiment=iiwa_fig6_vfp
-    - force=true
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=iiwa_fig6_vfp,force=true,progress=false
+    override_dirname: +experiment=iiwa_fig6_vfp,progress=false
     id: ???
     num: ???
     config_name: config
@@ -224,9 +223,10 @@ integrator:
   max_evals: 2000
   fallback: bdf
   fallback_max_evals: 10000
+  fallback_tol_factor: 0.001
 name: iiwa_fig6
 output_root: results
-force: true
+force: false
 retry_failed: false
 timeout_s: 1800
 figures: true
