@@ -18,7 +18,7 @@ integrator:            # harness integrator for field-based methods (scipy OdeSo
   fallback_tol_factor: 1.0e-3  # the fallback runs at rtol and atol times this
 
 # Execution only (do not change results):
-name: default          # outputs go to ${output_root}/${name}/<job id>
+name: ${lfd_default_name:}  # outputs go to ${output_root}/${name}/<job id>; default: <method>__<task id> for a run, the experiment or "sweep" for a sweep
 output_root: outputs
 force: false           # rerun jobs that already have a complete run.json
 retry_failed: false    # rerun jobs whose record says failed

@@ -39,40 +39,42 @@ if not OmegaConf.has_resolver("lfd_job_id"):
     OmegaConf.register_new_resolver("lfd_job_id", _job_id_resolver)
 
 
-def progress_line(rec: dict, sweep_dir: Path | None, seconds: float) -> str:
-    status = rec["status"] + (f" ({rec['failure_kind']})" if rec["status"] != "ok" else "")
-    if rec.get("_reused"):
-        status += ", reused"
-    prefix = ""
-    if sweep_dir is not None:
-        total = _sweep_total(sweep_dir)
-        done = _count_finished(sweep_dir, rec["job_id"])
-        prefix = f"[{done} of {total}] " if total else f"[{done}] "
-    task = rec["task"].get("id") or rec["task"].get("name")
-    return f"{prefix}{rec['method']['name']} on {task}: {status}, {seconds:.1f} s"
-
-
-PROGRESS_FILE = ".lfdbench_progress"
-
-
-def _count_finished(sweep_dir: Path, job: str) -> int:
-    """Append this job to the sweep's progress file and count the jobs finished so far.
-
-    One short ``O_APPEND`` write per job is atomic, so parallel workers do not
-    lose lines; the sweep's start empties the file (see hydra_callbacks).
-    """
-    import os
-
-    path = sweep_dir / PROGRESS_FILE
+def _default_name_resolver(*, _root_):
+    """``name`` when the command gives none: a single run gets a folder of its own,
+    ``<method>__<task id>``; a sweep the experiment's name, else ``sweep``."""
+    mode = OmegaConf.select(_root_, "hydra.mode", default=None)
+    if str(mode) in ("MULTIRUN", "RunMode.MULTIRUN"):
+        choice = OmegaConf.select(_root_, "hydra.runtime.choices.experiment", default=None)
+        return str(choice).replace("/", "_") if choice else "sweep"
+    keys = [k for k in _root_.keys() if k not in EXCLUDED_FROM_JOB + ("name",)]
     try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            os.write(fd, (job + "\n").encode())
-        finally:
-            os.close(fd)
-        return len(set(path.read_text().split()))
-    except OSError:
-        return sum(1 for _ in sweep_dir.glob("*/run.json"))
+        cfg = OmegaConf.to_container(OmegaConf.masked_copy(_root_, keys), resolve=True)
+        spec = runner.JobSpec.from_config(cfg)
+        return spec.id.rsplit("__", 1)[0]
+    except Exception:
+        return "single"
+
+
+if not OmegaConf.has_resolver("lfd_default_name"):
+    OmegaConf.register_new_resolver("lfd_default_name", _default_name_resolver)
+
+
+def job_label(rec: dict) -> str:
+    task = rec["task"].get("id") or rec["task"].get("name")
+    return f"{rec['method']['name']} on {task}"
+
+
+def progress_line(rec: dict, sweep_dir: Path | None, seconds: float) -> str:
+    """The line a finished job prints (``[k of N]`` in a sweep); records it in the sweep."""
+    from . import progress
+
+    entry = {"job": rec["job_id"], "label": job_label(rec), "status": rec["status"],
+             "kind": rec.get("failure_kind"), "reused": bool(rec.get("_reused")),
+             "seconds": round(seconds, 2), "error": str(rec.get("error") or "")[:500]}
+    if sweep_dir is None:
+        return progress.finished_line(entry, None, 0).split("] ", 1)[1]
+    done = progress.append_finished(sweep_dir, entry)
+    return progress.finished_line(entry, _sweep_total(sweep_dir), done)
 
 
 def _sweep_total(sweep_dir: Path) -> int | None:
@@ -87,24 +89,56 @@ def _sweep_total(sweep_dir: Path) -> int | None:
 
 @hydra.main(version_base="1.3", config_path="pkg://lfdbench.conf", config_name="config")
 def hydra_app(cfg: DictConfig):
+    import os
+
+    from . import progress
+
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     job_cfg = _job_cfg_from_root(cfg)
     job_dir = Path(hc.runtime.output_dir)
+    sweep_dir = job_dir.parent if multirun else None
+    live = multirun and os.environ.get(progress.LIVE_ENV) == "1"
     interactive = (not multirun) and sys.stderr.isatty() and job_cfg.get("progress", True)
+    spec = runner.JobSpec.from_config(job_cfg)
+    label = f"{spec.method_name} on {spec.task_id or spec.task_name}"
+    status = progress.status_file(sweep_dir, spec.id) if multirun else None
+    state = {"stage": "starting", "started": time.time(), "notes": []}
 
     def on_stage(stage: str):
-        if interactive:
-            print(f"\r... {stage:<30}", end="", file=sys.stderr, flush=True)
+        # runs in the job's forked child: the parent (or the sweep's monitor) reads it
+        state["stage"] = stage
+        if multirun:
+            progress.write_status(status, job=spec.id, label=label, **state)
+        elif interactive:
+            print(f"\r... {stage[:60]:<60}", end="", file=sys.stderr, flush=True)
+
+    def on_note(text: str):
+        if live:
+            state["notes"] = state["notes"] + [text]
+            progress.write_status(status, job=spec.id, label=label, **state)
+        else:
+            if interactive:
+                print("\r" + " " * 64 + "\r", end="", file=sys.stderr)
+            print(text, file=sys.stderr, flush=True)
 
     t0 = time.time()
-    rec = runner.run_job(job_cfg, job_dir, on_stage=on_stage)
+    if multirun:
+        on_stage("starting")
+    progress.set_reporter(on_stage, on_note)
+    try:
+        rec = runner.run_job(job_cfg, job_dir, on_stage=on_stage)
+    finally:
+        progress.set_reporter(None, None)
+        if status is not None:
+            progress.clear_status(status)
     if interactive:
-        print("\r" + " " * 40 + "\r", end="", file=sys.stderr, flush=True)
-    line = progress_line(rec, job_dir.parent if multirun else None, time.time() - t0)
-    print(line, flush=True)
-    if rec["status"] == "failed":
-        print(f"  reason: {rec.get('error')}", flush=True)
+        print("\r" + " " * 64 + "\r", end="", file=sys.stderr, flush=True)
+    line = progress_line(rec, sweep_dir, time.time() - t0)
+    if not live:  # a live display prints the finished jobs itself
+        print(line, flush=True)
+        if rec["status"] == "failed":
+            print(f"  reason: {rec.get('error')}", flush=True)
     if not multirun:
         from .report import format_single_run
 

@@ -1,8 +1,10 @@
 """The ``lfdbench`` command.
 
 ``lfdbench [hydra overrides]`` runs a job (``-m`` for a sweep); the
-sub-commands ``list``, ``check-method NAME``, ``check-task NAME``, ``report DIR``
-and ``index DIR`` do the rest.
+sub-commands ``list``, ``check-method NAME``, ``check-task NAME``, ``report DIR``,
+``index DIR`` and ``publish OUTPUT_DIR results/NAME`` do the rest; ``lfdbench
+help`` (or ``--help``) lists them with the config groups, ``--hydra-help`` is
+Hydra's own help. The same runner is behind the Python API (:mod:`lfdbench.api`).
 
 Exit codes: 0 success; 1 a run failed or an unexpected error; 2 bad
 configuration or usage; 3 invalid demonstrations; 4 a plugin breaks the
@@ -18,7 +20,9 @@ import sys
 
 from .errors import ConfigError, LfdBenchError
 
-SUBCOMMANDS = ("list", "check-method", "check-task", "report", "index")
+SUBCOMMANDS = ("list", "check-method", "check-task", "report", "index", "publish")
+#: exit code of a command stopped by Ctrl-C (128 + SIGINT)
+INTERRUPTED = 130
 #: OSErrors that mean "the outputs cannot be written here" (exit code 6)
 OUTPUT_ERRNOS = (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC,
                  errno.EDQUOT, errno.EISDIR)
@@ -26,6 +30,11 @@ OUTPUT_ERRNOS = (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EPERM, errno.E
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("help", "-h", "--help"):
+        print(help_text())
+        return 0
+    if argv and argv[0] == "--hydra-help":
+        argv = ["--help"] + argv[1:]
     if argv and argv[0] in SUBCOMMANDS:
         try:
             return _subcommand(argv)
@@ -50,10 +59,24 @@ def _run_hydra(argv: list[str]) -> int:
     # raises instead, so the errors below get one clear line and their exit code.
     user_full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ["HYDRA_FULL_ERROR"] = "1"
+    from .validate import Abort, InvalidJobsError
+
     try:
-        hydra_app()
+        try:
+            hydra_app()
+        except Abort as abort:  # raised by a callback, through Hydra
+            raise abort.error from None
+    except KeyboardInterrupt:
+        return _interrupted()
     except SystemExit as exc:
         return int(exc.code or 0) if not isinstance(exc.code, str) else 1
+    except InvalidJobsError as exc:
+        for line in exc.problems:
+            print(f"lfdbench: error: {line}", file=sys.stderr)
+        n = f"any of the {exc.n_jobs} jobs" if exc.n_jobs > 1 else "the job"
+        print(f"lfdbench: nothing was run or written; fix the above and run again "
+              f"(checked before starting {n})", file=sys.stderr)
+        return exc.exit_code
     except LfdBenchError as exc:
         print(f"lfdbench: error: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -67,14 +90,104 @@ def _run_hydra(argv: list[str]) -> int:
     return 0
 
 
+def _interrupted() -> int:
+    """One line for Ctrl-C: how far the sweep got, and that running it again resumes."""
+    import signal
+
+    from . import progress
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while we tidy up
+    try:
+        monitor, progress.current = progress.current, None
+        if monitor is not None:
+            monitor.stop()
+            c = monitor.counts()
+            for status in (monitor.sweep_dir / progress.STATUS_DIR).glob("*.json"):
+                progress.clear_status(status)
+            print(f"\ninterrupted: {c['done']} of {monitor.n_jobs or '?'} jobs finished; run the "
+                  "same command again to resume", file=sys.stderr, flush=True)
+        else:
+            print("\ninterrupted: the run was stopped before it finished; run the same "
+                  "command again to redo it", file=sys.stderr, flush=True)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+    return INTERRUPTED
+
+
+def help_text() -> str:
+    """``lfdbench help``: the sub-commands, the config groups with every plugin, Hydra's help."""
+    from . import registry
+
+    lines = [
+        "usage: lfdbench [OVERRIDE ...]            run one job (Hydra overrides, key=value)",
+        "       lfdbench -m [OVERRIDE ...]         run a sweep (comma-separated values, glob(*))",
+        "       lfdbench COMMAND [ARGS]",
+        "",
+        "examples:",
+        "  lfdbench method=cvfp task=lasa task.shape=Angle",
+        "  lfdbench -m method=vfp,dmp task.shape=Angle,GShape name=my_grid",
+        "  lfdbench +experiment=paper_table1",
+        "",
+        "commands:",
+        "  list                          every method and task with its source and version",
+        "  check-method NAME [NAME ...]  check a method plugin against the contract",
+        "  check-task NAME [NAME ...]    check a task plugin against the contract",
+        "  report DIR [--out OUT]        tables and index.html from the run records under DIR",
+        "  index DIR                     DIR/README.md and DIR/index.html linking every folder",
+        "  publish OUTPUT_DIR results/NAME  copy a finished sweep into results/ and report it",
+        "  help                          this text",
+        "",
+        "config groups (choose with method=NAME, task=NAME; set parameters with method.KEY=VALUE):",
+    ]
+    for kind in ("method", "task"):
+        lines.append(f"  {kind}:")
+        for name, info in registry.available(kind).items():
+            try:
+                cls = info.load()
+                doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+            except LfdBenchError as exc:
+                doc = f"(cannot be loaded: {str(exc).splitlines()[0]})"
+            where = "" if info.source == "built-in" else f" [{info.source}]"
+            lines.append(f"    {name:<12} {doc}{where}")
+    lines += [
+        "  experiment (+experiment=NAME): overlays in conf/experiment/ and plugin packages",
+        "  hydra/launcher: local_parallel (joblib, 2 workers), slurm, submitit_local_exec",
+        "",
+        "settings: seed, integrator.*, name, output_root, force, retry_failed, timeout_s, figures,",
+        "  save_rollouts, progress (see conf/config.yaml; a job's parameters: lfdbench list,",
+        "  or lfdbench method=NAME --cfg job)",
+        "",
+        "Hydra's own help (its flags, --cfg, --info, shell completion): lfdbench --hydra-help",
+        "Python API: import lfdbench.api (run, sweep, load_run, records, report); see README.md",
+        "exit codes: 0 ok; 1 a run failed; 2 bad configuration; 3 invalid demonstrations;",
+        "  4 a plugin breaks the contract; 5 a fit failed; 6 outputs cannot be written; 130 Ctrl-C",
+    ]
+    return "\n".join(lines)
+
+
 def _report_hydra_error(exc: Exception) -> int:
     """One line for an error Hydra or a launcher raised; re-raise anything unexpected."""
     from hydra.errors import CompactHydraException
 
     from .records import output_error
 
+    if isinstance(exc, CompactHydraException) and "Could not override" in str(exc):
+        # a misspelled key on the command line: one line with a hint, a usage error
+        from .validate import _composition_problem
+
+        print(f"lfdbench: error: {_composition_problem(exc, [], {})}", file=sys.stderr)
+        return 2
     if isinstance(exc, CompactHydraException):  # composition errors, as Hydra prints them
+        import re
+
+        from . import registry
+
         print(str(exc), file=sys.stderr)
+        m = re.search(r"Could not find '(method|task)/([^']+)'", str(exc))
+        if m:
+            hint = registry.did_you_mean(m.group(2), registry.available(m.group(1)))
+            if hint:
+                print(f"lfdbench: {hint[2:]}", file=sys.stderr)
         if exc.__cause__ is not None:
             print(str(exc.__cause__), file=sys.stderr)
         return 1

@@ -1,4 +1,5 @@
-"""Hydra callbacks: the sweep manifest (for "k of N" progress) and the end-of-sweep report."""
+"""Hydra callbacks: every job checked before any starts, the sweep manifest (for "k of N"
+progress), the live progress display, and the end-of-sweep report and summary."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from hydra.core.override_parser.types import Glob
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from .errors import OutputError
+from .errors import LfdBenchError, OutputError
 from .records import atomic_write_json, machine_summary, now_iso
 
 #: the sweep's manifest in its folder: command, job count, start, and at the end its wall time
@@ -53,14 +54,28 @@ def _sweep_key(command: str) -> str:
 
 
 class SweepReport(Callback):
-    """Writes ``.lfdbench_sweep.json`` at the start and the tables at the end of a sweep."""
+    """Checks every job first, then writes ``.lfdbench_sweep.json`` at the start and the
+    tables and a summary at the end of a sweep."""
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        from .app import _job_cfg_from_root
+        from .validate import Abort, check_jobs
+
+        try:
+            check_jobs([_job_cfg_from_root(config)])  # before Hydra makes the run's folder
+        except LfdBenchError as exc:
+            raise Abort(exc) from None
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        sweep_dir = Path(config.hydra.sweep.dir)
+        from . import progress
+        from .validate import Abort, check_sweep
+
         try:
-            (sweep_dir / ".lfdbench_progress").unlink(missing_ok=True)
-        except OSError:  # an unusable folder is reported once, by the sweeper, next
-            pass
+            n_jobs = check_sweep(config)  # InvalidJobsError (exit 2) before any folder is made
+        except LfdBenchError as exc:
+            raise Abort(exc) from None
+        sweep_dir = Path(config.hydra.sweep.dir)
+        progress.reset(sweep_dir)
         self._started = time.time()
         command = "lfdbench " + " ".join(sys.argv[1:])
         try:  # other experiments writing into this folder (e.g. iiwa_fig6 + iiwa_fig6_vfp) stay listed
@@ -71,10 +86,13 @@ class SweepReport(Callback):
             earlier = []
         try:
             atomic_write_json(sweep_dir / MANIFEST,
-                              {"n_jobs": count_sweep_jobs(config), "command": command,
+                              {"n_jobs": n_jobs, "command": command,
                                "started": now_iso(), "earlier": earlier})
         except OutputError:  # the sweeper's own folder creation reports it, once, next
             pass
+        launcher = config.hydra.get("launcher") or {}
+        progress.current = progress.SweepMonitor(
+            sweep_dir, n_jobs, name=sweep_dir.name, workers=launcher.get("n_jobs") or 1).start()
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         from .report import write_report
@@ -91,6 +109,21 @@ class SweepReport(Callback):
                 atomic_write_json(manifest, made)
             except (OSError, ValueError, OutputError) as exc:
                 print(f"lfdbench: could not record the sweep's wall time: {exc}", file=sys.stderr)
-        written = write_report(sweep_dir)
+        from . import progress
+
+        monitor, progress.current = progress.current, None
+        if monitor is not None:
+            monitor.stop()
+        try:
+            (sweep_dir / progress.STATUS_DIR).rmdir()  # empty once every job has finished
+        except OSError:
+            pass
+        try:
+            written = write_report(sweep_dir)
+        except LfdBenchError as exc:  # e.g. every job's folder unwritable: no records
+            print(f"lfdbench: no tables: {exc}", file=sys.stderr)
+            written = []
         for path in written:
             print(f"wrote {path}")
+        if monitor is not None:
+            print(monitor.summary(sweep_dir if written else None), flush=True)

@@ -198,9 +198,15 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
         return execute_job(spec, job_dir, on_stage=on_stage)
 
     ctx = mp.get_context("fork")
-    proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid()), daemon=False)
+    # fork: on_stage reaches the child as it is (it reports through a file, see lfdbench.progress)
+    proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid(), on_stage),
+                       daemon=False)
     proc.start()
-    proc.join(timeout)
+    try:
+        proc.join(timeout)
+    except KeyboardInterrupt:  # Ctrl-C: the job leaves no record; a rerun does it again
+        _kill(proc)
+        raise
     if proc.is_alive():
         _kill(proc)
         return _write_failure(spec, job_dir, "timeout",
@@ -215,11 +221,11 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
     return record
 
 
-def _child(spec: JobSpec, job_dir: str, parent_pid: int):
+def _child(spec: JobSpec, job_dir: str, parent_pid: int, on_stage=None):
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     _die_with_parent(parent_pid)
     try:
-        execute_job(spec, Path(job_dir))
+        execute_job(spec, Path(job_dir), on_stage=on_stage)
     finally:
         sys.stdout.flush()
         sys.stderr.flush()
