@@ -216,9 +216,25 @@ def _subcommand(argv: list[str]) -> int:
     p = sub.add_parser("report", help="tables from the run records under DIR")
     p.add_argument("dir")
     p.add_argument("--out", default=None, help="output folder (default: DIR)")
-    p = sub.add_parser("index", help="write DIR/README.md linking every experiment's pages")
+    p = sub.add_parser("index", help="write DIR/README.md and DIR/index.html linking every "
+                                     "experiment's pages")
     p.add_argument("dir")
+    p = sub.add_parser("publish", help="copy the finished runs of OUTPUT_DIR into results/NAME, "
+                                       "then report it and rewrite the index")
+    p.add_argument("source", metavar="OUTPUT_DIR")
+    p.add_argument("dest", metavar="results/NAME")
+    p.add_argument("--replace", action="store_true",
+                   help="remove run folders in the destination that OUTPUT_DIR does not have")
     args = parser.parse_args(argv)
+
+    if args.command == "publish":
+        from pathlib import Path
+
+        from .publish import publish
+
+        for line in publish(Path(args.source), Path(args.dest), replace=args.replace):
+            print(line)
+        return 0
 
     if args.command == "list":
         return _list()
@@ -241,6 +257,8 @@ def _subcommand(argv: list[str]) -> int:
         folder = Path(args.dir)
         if not folder.is_dir():
             raise ConfigError(f"no such folder: {folder}")
+        if not any(folder.rglob("run.json")):
+            raise ConfigError(f"no run records (run.json) under {folder}; nothing to report")
         for path in write_report(folder, out_dir=Path(args.out) if args.out else None):
             print(f"wrote {path}")
         return 0
@@ -249,7 +267,12 @@ def _subcommand(argv: list[str]) -> int:
 
         from .report import write_index
 
-        print(f"wrote {write_index(Path(args.dir))}")
+        folder = Path(args.dir)
+        if not folder.is_dir():
+            raise ConfigError(f"no such folder: {folder}")
+        readme = write_index(folder)
+        print(f"wrote {readme}")
+        print(f"wrote {folder / 'index.html'}")
         return 0
     return 2
 

@@ -40,6 +40,8 @@ def collect_records(folder) -> tuple[list[dict], list[str]]:
             problems.append(str(exc))
             continue
         rec["_path"] = str(path.parent)
+        sweep = path.parent.parent.relative_to(Path(folder)).as_posix()
+        rec["_sweep"] = "" if sweep == "." else sweep
         records.append(rec)
     return records, problems
 
@@ -164,11 +166,25 @@ def format_value(metric: str, value, spec: dict | None = None) -> str:
         return f"{v:.2f}"
 
 
-def _column_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
-    """Method display name, plus the parameters that differ between runs of one method.
+def _settings(rec: dict) -> dict:
+    """What may tell two runs of one method apart, flattened: method parameters, seed, the
+    integrator and the task's parameters (``task.X``; a table holds one task id)."""
+    out = dict(sorted((rec["method"].get("params") or {}).items()))
+    out["seed"] = rec.get("seed")
+    for k, v in (rec.get("integrator") or (rec.get("config") or {}).get("integrator") or {}).items():
+        out[f"integrator.{k}"] = v
+    for k, v in ((rec.get("task") or {}).get("params") or {}).items():
+        out[f"task.{k}"] = v
+    return out
 
+
+def _column_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
+    """Method display name, plus the sweep and the settings that differ between its runs.
+
+    The sweep (the sub-folder a run came from, when the report merges several) comes
+    first, then the method parameters, seed, integrator and task settings that differ.
     Runs of one method with the same settings (e.g. one per LASA shape) share a label
-    unless ``id_fallback``, which tells them apart by job id (one table, one task).
+    unless ``id_fallback`` (one table, one task), which then numbers them; never a hash.
     """
     labels = []
     by_method: dict[str, list[dict]] = {}
@@ -178,15 +194,19 @@ def _column_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
         label = method_label(rec)
         group = by_method[rec["method"]["name"]]
         if len(group) > 1:
-            keys = sorted({k for r in group for k in (r["method"].get("params") or {})})
-            differ = [k for k in keys
-                      if len({repr((r["method"].get("params") or {}).get(k)) for r in group}) > 1]
-            params = rec["method"].get("params") or {}
-            extra = ", ".join(f"{k}={params.get(k)}" for k in differ)
-            if rec.get("seed") is not None and len({r.get("seed") for r in group}) > 1:
-                extra = ", ".join(filter(None, [extra, f"seed={rec['seed']}"]))
-            if extra or id_fallback:
-                label = f"{label} ({extra or rec['job_id'][-10:]})"
+            settings = [_settings(r) for r in group]
+            mine = _settings(rec)
+            keys = list(dict.fromkeys(k for st in settings for k in st))
+            differ = [k for k in keys if len({repr(st.get(k)) for st in settings}) > 1]
+            if not id_fallback:  # one label per method and settings across variants
+                differ = [k for k in differ if not k.startswith("task.")]
+            parts = [f"{k}={mine.get(k)}" for k in differ]
+            if len({r.get("_sweep") or "" for r in group}) > 1 and rec.get("_sweep"):
+                parts.insert(0, str(rec["_sweep"]))
+            if not parts and id_fallback:
+                parts = [f"run {group.index(rec) + 1}"]
+            if parts:
+                label = f"{label} ({', '.join(parts)})"
         labels.append(label)
     return labels
 
@@ -367,11 +387,18 @@ def _csv_text(df: pd.DataFrame) -> str:
     return buf.getvalue()
 
 
-def write_report(folder, out_dir=None) -> list[Path]:
-    """Write ``runs.csv`` and one Table 1 page per task id; return the paths."""
+def write_report(folder, out_dir=None, html: bool = True) -> list[Path]:
+    """Write ``runs.csv``, one Table 1 page per task id and (``html``) ``index.html``;
+    return the paths. Raises :class:`ConfigError` when ``folder`` holds no run record."""
     folder = Path(folder)
     out_dir = Path(out_dir) if out_dir else folder
     records, problems = collect_records(folder)
+    if not records:
+        from .errors import ConfigError
+
+        raise ConfigError(f"no run records under {folder}"
+                          + (f" ({len(problems)} corrupt)" if problems else "")
+                          + "; nothing to report")
     written = []
     runs = runs_table(records)
     written.append(atomic_write_text(out_dir / "runs.csv", _csv_text(runs) if len(runs) else ""))
@@ -402,7 +429,7 @@ def write_report(folder, out_dir=None) -> list[Path]:
                   "Status row and in `runs.csv`.\n\n")
         if problems:
             header += "Corrupt records skipped:\n" + "".join(f"- {p}\n" for p in problems) + "\n"
-        notes = _notes(recs) + _explanations(raw, folder / "explanations.yaml")
+        notes = _notes(recs) + _explanations(raw, folder / "explanations.yaml", recs)
         written.append(atomic_write_text(out_dir / f"table1_{slug}.md",
                                          header + to_markdown(formatted) + notes))
         written.append(atomic_write_text(out_dir / f"table1_{slug}.tex",
@@ -416,6 +443,10 @@ def write_report(folder, out_dir=None) -> list[Path]:
         if len(variants) > 1:
             written += write_family_summary(family, recs, out_dir)
             written.append(write_variant_tables(family, recs, out_dir, folder))
+    if html:
+        from .html import write_html
+
+        written.append(write_html(folder, records, problems, out_dir))
     return written
 
 
@@ -581,30 +612,73 @@ def _notes(recs: list[dict]) -> str:
     return ("\n## Notes\n\n" + "\n".join(lines) + "\n") if lines else ""
 
 
-def _explanations(raw: pd.DataFrame, path: Path) -> str:
-    """Every difference from the paper over 25 %, with its explanation from ``path``.
+def machine_name(recs: list[dict]) -> str:
+    """``"2-core Intel(R) Xeon(R) ..."``: the machine(s) the runs recorded."""
+    names = []
+    for rec in recs:
+        env = rec.get("environment") or {}
+        name = f"{env.get('cpu_count', '?')}-core {env.get('processor') or 'unknown CPU'}"
+        if name not in names:
+            names.append(name)
+    return " / ".join(names) or "unknown machine"
+
+
+def _explanation(texts: dict, method: str, metric: str, d: float) -> tuple[str | None, bool]:
+    """The explanation of this difference and whether it is shown whatever its size.
+
+    An entry is a text (shown for a difference over 25 %) or a mapping ``{text, when,
+    always}``: ``when: lower`` / ``higher`` applies it only when ours is below / above the
+    published number, ``always: true`` shows it for every difference it applies to, so a
+    timing near the threshold does not make it come and go.
+    """
+    for key in (f"{method}/{metric}", f"*/{metric}"):
+        entry = texts.get(key)
+        if entry is None:
+            continue
+        if isinstance(entry, dict):
+            when = entry.get("when")
+            if (when == "lower" and not d < 0) or (when == "higher" and not d > 0):
+                continue
+            return (str(entry.get("text") or "").strip() or None), bool(entry.get("always"))
+        return str(entry).strip(), False
+    return None, False
+
+
+def _explanations(raw: pd.DataFrame, path: Path, recs: list[dict] | None = None) -> str:
+    """Every difference from the paper over 25 % (and every one an ``always`` entry
+    explains), with its explanation from ``path``.
 
     ``explanations.yaml`` (hand-written, beside the generated pages) maps
-    ``"<Method>/<Metric>"`` (e.g. ``"CVF-P/TrainingTime"``) to a sentence or
-    two; a difference without one is listed as unexplained.
+    ``"<Method>/<Metric>"`` (e.g. ``"CVF-P/TrainingTime"``) or ``"*/<Metric>"`` to a
+    sentence or two, or to ``{text, when, always}`` (see :func:`_explanation`); a text's
+    ``{machine}`` is the machine the runs recorded. A difference over 25 % without one is
+    listed as unexplained.
     """
     import yaml
 
     texts = {}
     if path.is_file():
         texts = yaml.safe_load(path.read_text()) or {}
+    machine = machine_name(recs or [])
     lines = []
     if texts.get("_notes"):
-        lines += ["", "## Protocol and settings notes", "", str(texts["_notes"]).strip(), ""]
-    diffs = large_differences(raw)
-    if not diffs:
+        lines += ["", "## Protocol and settings notes", "",
+                  str(texts["_notes"]).strip().replace("{machine}", machine), ""]
+    shown = []
+    for method, metric, d in large_differences(raw, threshold=-1.0):
+        text, always = _explanation(texts, method, metric, d)
+        if abs(d) > 25.0 or (always and text):
+            shown.append((method, metric, d, text, always))
+    if not shown:
         return "\n".join(lines) + ("\n" if lines else "")
-    lines += ["", "## Differences from the paper over 25%", "",
+    any_always = any(s[4] and abs(s[2]) <= 25.0 for s in shown)
+    title = ("## Differences from the paper over 25% (and the explained ones whatever their size)"
+             if any_always else "## Differences from the paper over 25%")
+    lines += ["", title, "",
               f"Explanations from `{path.name}` (hand-written; the numbers above are generated).", ""]
-    for method, metric, d in diffs:
-        key = f"{method}/{metric}"
-        text = texts.get(key) or texts.get(f"*/{metric}") or "UNEXPLAINED: no explanation written yet."
-        lines.append(f"- **{method}, {metric}** ({_format_diff(d)}): {str(text).strip()}")
+    for method, metric, d, text, _ in shown:
+        text = (text or "UNEXPLAINED: no explanation written yet.").replace("{machine}", machine)
+        lines.append(f"- **{method}, {metric}** ({_format_diff(d)}): {text}")
     return "\n".join(lines) + "\n"
 
 
@@ -669,6 +743,9 @@ def write_index(results_dir) -> Path:
         lines.append(f"- {proc}, {cpus} cores, Python {py}, {env.get('platform')}; git "
                      f"{git.get('commit') or 'n/a'}{' (dirty)' if git.get('dirty') else ''}")
         lines.append("  - " + ", ".join(f"{k} {v}" for k, v in pk.items() if v))
+    from .html import write_results_index
+
+    write_results_index(results_dir)
     return atomic_write_text(results_dir / "README.md", "\n".join(lines) + "\n")
 
 
