@@ -1,9 +1,21 @@
 #!/usr/bin/env bash
 # Set up lfdbench and reproduce the seed paper's Table 1 on LASA Angle with every
-# registered method. Recomputes every job (force=true; pass force=false to reuse the
-# committed run records) and writes records and tables to results/paper_table1/.
+# registered method. Recomputes every job (force=true; pass force=false to reuse
+# finished records) and writes records, tables and index.html to outputs/paper_table1/.
+# Nothing under results/ changes: publishing there is an explicit step, printed at the
+# end (lfdbench publish outputs/paper_table1 results/paper_table1), or pass --publish.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+publish=0
+args=()
+for a in "$@"; do
+  if [[ "$a" == "--publish" ]]; then publish=1; else args+=("$a"); fi
+done
 python3 -m pip install --quiet -e .
-lfdbench +experiment=paper_table1 force=true "$@"
-lfdbench index results
+lfdbench +experiment=paper_table1 output_root=outputs force=true "${args[@]}"
+if [[ $publish == 1 ]]; then
+  lfdbench publish outputs/paper_table1 results/paper_table1
+else
+  echo "outputs/paper_table1/index.html has the tables; to put them in results/:"
+  echo "  lfdbench publish outputs/paper_table1 results/paper_table1"
+fi

@@ -23,6 +23,6 @@ print("wheel imports from", list(lfdbench.__path__)[0])
 PY
 "$work/venv/bin/lfdbench" list
 "$work/venv/bin/lfdbench" method=vfp task.horizon_factor=3 figures=false output_root="$work/out" >/dev/null
-ls "$work"/out/default/*/run.json >/dev/null
-"$work/venv/bin/lfdbench" report "$work/out/default" >/dev/null
+ls "$work"/out/vfp__lasa_Angle-v2/*/run.json >/dev/null
+"$work/venv/bin/lfdbench" report "$work/out/vfp__lasa_Angle-v2" >/dev/null
 echo "wheel smoke test: 1 passed, 0 failed"

@@ -22,6 +22,8 @@ from typing import Sequence
 
 import numpy as np
 
+from lfdbench import progress_bar
+
 from .kinematics import SerialChain, link_volume_points
 
 #: bump when the map's construction changes in a way that changes its content
@@ -203,7 +205,8 @@ class IKMap:
 
 
 def build_ik_map(chain: SerialChain, grid: JointGrid, link_points: Sequence[np.ndarray], *,
-                 voxel_size: float, chunk: int = 2000, workers: int | None = None) -> IKMap:
+                 voxel_size: float, chunk: int = 2000, workers: int | None = None,
+                 note: str | None = None) -> IKMap:
     """Invert forward kinematics over a joint grid into voxel -> configurations.
 
     For every grid configuration, the link points are moved by forward
@@ -306,7 +309,8 @@ def build_ik_map(chain: SerialChain, grid: JointGrid, link_points: Sequence[np.n
 
     starts = list(range(0, n_configs, chunk))
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        parts = list(pool.map(occupied, starts))
+        parts = list(progress_bar(pool.map(occupied, starts), total=len(starts),
+                                  description="building the IK map", note=note))
     counts = np.zeros(n_side ** 3, np.int64)
     for vox, _ in parts:
         counts += np.bincount(vox, minlength=n_side ** 3)
@@ -368,7 +372,16 @@ def load_or_build_ik_map(chain: SerialChain, grid: JointGrid, *, voxel_size: flo
         except (OSError, ValueError, KeyError):
             pass  # a damaged cache entry is rebuilt below
     points = link_volume_points(chain, point_spacing, links=links, seed=seed)
-    ik_map = build_ik_map(chain, grid, points, voxel_size=voxel_size)
+    cores = os.cpu_count() or 1
+    # measured: 65 s and 523 MB for the iiwa_fig6 map (396,900 configurations: 0.2 rad on
+    # joints 1-4) on 2 cores; both scale about with the number of configurations
+    scale = grid.n_configs / 396_900
+    seconds = max(1.0, 65.0 * scale * 2 / cores)
+    size = f"{523 * scale:.0f} MB" if scale > 0.01 else "a few MB"
+    note = (f"building the IK map for obstacle modulation ({grid.n_configs:,} joint "
+            f"configurations), once: about {seconds:.0f} s on {cores} cores and {size} in the "
+            f"cache {folder} (LFDBENCH_CACHE moves it); later runs load it")
+    ik_map = build_ik_map(chain, grid, points, voxel_size=voxel_size, note=note)
     ik_map.info.update({"key": key, "point_spacing": point_spacing})
     try:
         ik_map.save(folder)
