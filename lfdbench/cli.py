@@ -102,8 +102,12 @@ def _interrupted() -> int:
         if monitor is not None:
             monitor.stop()
             c = monitor.counts()
-            for status in (monitor.sweep_dir / progress.STATUS_DIR).glob("*.json"):
+            for status in (monitor.sweep_dir / progress.STATUS_DIR).glob("*"):
                 progress.clear_status(status)
+            try:
+                (monitor.sweep_dir / progress.STATUS_DIR).rmdir()
+            except OSError:
+                pass
             print(f"\ninterrupted: {c['done']} of {monitor.n_jobs or '?'} jobs finished; run the "
                   "same command again to resume", file=sys.stderr, flush=True)
         else:

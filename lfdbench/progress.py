@@ -331,7 +331,15 @@ class SweepMonitor:
 
     def start(self) -> "SweepMonitor":
         if self.live:
+            import logging
+
             os.environ[LIVE_ENV] = "1"
+            # Hydra's per-job "#k : overrides" lines would break the live display (it shows them)
+            self._levels = {}
+            for name in ("hydra", "hydra_plugins"):
+                logger = logging.getLogger(name)
+                self._levels[name] = logger.level
+                logger.setLevel(logging.WARNING)
             self._thread = threading.Thread(target=self._loop, name="lfdbench-progress",
                                             daemon=True)
             self._thread.start()
@@ -343,6 +351,11 @@ class SweepMonitor:
             self._thread.join(5)
             self._thread = None
         os.environ.pop(LIVE_ENV, None)
+        import logging
+
+        for name, level in getattr(self, "_levels", {}).items():
+            logging.getLogger(name).setLevel(level)
+        self._levels = {}
 
     def summary(self, tables: Path | None = None) -> str:
         c = self.counts()
