@@ -33,8 +33,6 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in ("help", "-h", "--help"):
         print(help_text())
         return 0
-    if argv and argv[0] == "--hydra-help":
-        argv = ["--help"] + argv[1:]
     if argv and argv[0] in SUBCOMMANDS:
         try:
             return _subcommand(argv)

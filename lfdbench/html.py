@@ -30,6 +30,7 @@ span.failed{color:#b00;font-weight:bold}
 .run.failed{border-color:#d66;background:#fff5f5}
 .run img{width:170px;height:auto;border:1px solid #eee}
 code{background:#f5f5f5;padding:0 3px}.muted{color:#666}
+.wrap{overflow-x:auto;max-width:100%}td.text{text-align:left;max-width:320px}
 """
 
 JS = """
@@ -64,7 +65,7 @@ def _rel(target: Path, start: Path) -> str:
     return Path(os.path.relpath(Path(target).resolve(), Path(start).resolve())).as_posix()
 
 
-def _table(df, sortable: bool = True, row_classes=None, numbers=None) -> str:
+def _table(df, sortable: bool = True, row_classes=None, numbers=None, text_columns=()) -> str:
     """A DataFrame as an HTML table (the index as the first column)."""
     head = "".join(f"<th>{escape(str(c))}</th>" for c in [df.index.name or ""] + list(df.columns))
     rows = []
@@ -75,10 +76,13 @@ def _table(df, sortable: bool = True, row_classes=None, numbers=None) -> str:
             num = numbers[i][j] if numbers is not None else None
             attr = f' data-v="{num!r}"' if isinstance(num, (int, float)) and num == num else ""
             text = v if isinstance(v, _Raw) else escape(str(v))
+            if text_columns and df.columns[j] in text_columns:
+                attr += ' class="text"'
             cells.append(f"<td{attr}>{text}</td>")
         rows.append(f"<tr{cls}>{''.join(cells)}</tr>")
     cls = ' class="sortable"' if sortable else ""
-    return f"<table{cls}><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+    return (f'<div class="wrap"><table{cls}><thead><tr>{head}</tr></thead>'
+            f"<tbody>{''.join(rows)}</tbody></table></div>")
 
 
 class _Raw(str):
@@ -179,7 +183,8 @@ def write_html(folder, records: list[dict], problems: list[str], out_dir=None) -
         numbers.append(nums)
     runs = pd.DataFrame(rows).set_index("run")
     runs.index.name = "run"
-    body += ["<h2>Runs</h2>", _table(runs, row_classes=classes, numbers=numbers)]
+    body += ["<h2>Runs</h2>", _table(runs, row_classes=classes, numbers=numbers,
+                                            text_columns=("reason",))]
 
     by_task: dict[str, list[dict]] = {}
     for rec in recs:
