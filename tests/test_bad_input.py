@@ -495,8 +495,9 @@ def test_the_command_gives_one_clear_error_and_its_documented_exit_code(toy_plug
     cases = [
         (["method=nope"], 1, "stderr", "Could not find 'method/nope'"),
         (["hydra/launcher=nope"], 1, "stderr", "Could not find 'hydra/launcher/nope'"),
-        (["method.degree=abc", root, *FAST_TASK], 2, "stdout", "method.degree must be an integer"),
-        (["seed=x", root, *FAST_TASK], 2, "stdout", "seed must be an integer, got 'x'"),
+        # checked before the job starts (issue #12): one line on stderr, no run folder
+        (["method.degree=abc", root, *FAST_TASK], 2, "stderr", "method.degree must be an integer"),
+        (["seed=x", root, *FAST_TASK], 2, "stderr", "seed must be an integer, got 'x'"),
         (["timeout_s=soon", root, *FAST_TASK], 2, "stderr",
          "timeout_s must be a number of seconds"),
         (["method=toy_faulty", "method.mode=fitfailed", root, *FAST_TASK], 5, "stdout",

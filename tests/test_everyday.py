@@ -326,3 +326,14 @@ def test_reproduce_script_writes_to_outputs_by_default():
     text = (REPO / "scripts" / "reproduce_table1.sh").read_text()
     assert "output_root=outputs" in text and "lfdbench publish" in text
     assert re.search(r"publish outputs/paper_table1 results/paper_table1", text)
+
+
+def test_the_check_before_a_sweep_catches_every_bad_value_a_job_would_record():
+    """Parity with the job's own checks (tests/test_bad_input.py BAD_VALUES)."""
+    from test_bad_input import BAD_VALUES, _job
+
+    from lfdbench.validate import job_problems
+
+    for where, value, message in BAD_VALUES:
+        problems = job_problems(_job(where, value))
+        assert any(re.search(message, p) for p in problems), (where, value, problems)
