@@ -59,15 +59,20 @@ def _unknown_group(kind: str, name: Any):
                                 f"(registered: {', '.join(names)})"], 1)
 
 
-def job_config(method: str | dict = "vfp", task: str | dict = "lasa", *,
+def job_config(method: str | dict | None = None, task: str | dict | None = None, *,
                method_params: dict | None = None, task_params: dict | None = None,
                **settings) -> dict:
     """One job's full config: the defaults with ``method``/``task`` chosen and the rest set.
 
-    ``method`` and ``task`` are a name or a dict with ``name`` and parameters;
+    ``method`` and ``task`` are a name or a dict with ``name`` and parameters (default:
+    the choices of ``conf/config.yaml``, as for the command);
     ``settings`` are top-level keys (``seed``, ``timeout_s``, ``figures``,
     ``integrator={...}``) or dotted ones given as a dict (``**{"task.shape": "GShape"}``).
     """
+    from .validate import _default_choice
+
+    method = _default_choice("method") if method is None else method
+    task = _default_choice("task") if task is None else task
     m = dict(method) if isinstance(method, dict) else {"name": method}
     t = dict(task) if isinstance(task, dict) else {"name": task}
     _unknown_group("method", m.get("name"))
@@ -93,7 +98,7 @@ def _folder(out, name: str | None, default: str) -> Path:
     return Path(out) if out is not None else Path("outputs") / (name or default)
 
 
-def run(method: str | dict = "vfp", task: str | dict = "lasa", *, out=None,
+def run(method: str | dict | None = None, task: str | dict | None = None, *, out=None,
         method_params: dict | None = None, task_params: dict | None = None, **settings) -> dict:
     """Run (or reuse) one job and return its run record (``record["path"]``: its folder).
 
@@ -153,7 +158,7 @@ def sweep(grid: dict | Iterable[dict], *, out=None, name: str | None = None, n_j
     cfgs, problems = [], []
     for point in _grid(grid):
         point = {**settings, **point}
-        method, task = point.pop("method", "vfp"), point.pop("task", "lasa")
+        method, task = point.pop("method", None), point.pop("task", None)
         try:
             cfg = job_config(method, task, **point)
         except InvalidJobsError as exc:

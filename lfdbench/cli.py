@@ -120,15 +120,19 @@ def help_text() -> str:
     """``lfdbench help``: the sub-commands, the config groups with every plugin, Hydra's help."""
     from . import registry
 
+    methods = list(registry.available("method")) or ["METHOD"]
+    m1, m2 = methods[0], methods[-1]
+    t1 = next(iter(registry.available("task")), "TASK")
     lines = [
         "usage: lfdbench [OVERRIDE ...]            run one job (Hydra overrides, key=value)",
         "       lfdbench -m [OVERRIDE ...]         run a sweep (comma-separated values, glob(*))",
         "       lfdbench COMMAND [ARGS]",
         "",
         "examples:",
-        "  lfdbench method=cvfp task=lasa task.shape=Angle",
-        "  lfdbench -m method=vfp,dmp task.shape=Angle,GShape name=my_grid",
-        "  lfdbench +experiment=paper_table1",
+        f"  lfdbench method={m1} task={t1}",
+        f"  lfdbench -m method={m1},{m2} seed=0,1 name=my_grid",
+        "  lfdbench -m 'method=glob(*)' hydra/launcher=local_parallel",
+        "  lfdbench +experiment=NAME                (an overlay in conf/experiment/)",
         "",
         "commands:",
         "  list                          every method and task with its source and version",

@@ -363,7 +363,7 @@ class SweepMonitor:
         if c["skipped"]:
             parts.append(f"skipped {c['skipped']}")
         if c["reused"]:
-            parts.append(f"{c['reused']} reused")
+            parts.append(f"{c['reused']} kept from earlier runs")
         line = (f"sweep {self.name}: {c['done']} of {self.n_jobs or c['done']} jobs finished "
                 f"({', '.join(parts)}) in {_fmt_s(time.time() - self.started)} wall")
         if tables is not None:

@@ -171,7 +171,9 @@ def _settings(rec: dict) -> dict:
     integrator and the task's parameters (``task.X``; a table holds one task id)."""
     out = dict(sorted((rec["method"].get("params") or {}).items()))
     out["seed"] = rec.get("seed")
-    for k, v in (rec.get("integrator") or (rec.get("config") or {}).get("integrator") or {}).items():
+    # the integrator as configured (every record has it, also one the parent wrote for a
+    # timed-out or crashed job; the resolved settings in ``rec["integrator"]`` do not)
+    for k, v in ((rec.get("config") or {}).get("integrator") or {}).items():
         out[f"integrator.{k}"] = v
     for k, v in ((rec.get("task") or {}).get("params") or {}).items():
         out[f"task.{k}"] = v

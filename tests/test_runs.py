@@ -96,10 +96,12 @@ def test_timeout_and_crash_are_recorded(toy_plugin, tmp_path):
 def test_single_run_errors_are_one_clear_line(toy_plugin, tmp_path):
     out = run_cli(["method=toy_faulty", "task.shape=Angel", f"output_root={tmp_path}"], cwd=tmp_path)
     assert out.returncode == 2
-    assert "got 'Angel'; did you mean 'Angle'?" in out.stdout
+    # checked before the job starts (issue #12): the line is on stderr and no folder is made
+    assert "got 'Angel'; did you mean 'Angle'?" in out.stderr
     assert "Traceback" not in out.stdout + out.stderr
     out = run_cli(["method=toy_faulty", "method.rate=fast", f"output_root={tmp_path}"], cwd=tmp_path)
-    assert out.returncode == 2 and "method.rate must be a number" in out.stdout
+    assert out.returncode == 2 and "method.rate must be a number" in out.stderr
+    assert not list(tmp_path.glob("*/*/run.json"))
     out = run_cli(["method=does_not_exist"], cwd=tmp_path)
     assert out.returncode != 0 and "Could not find 'method/does_not_exist'" in out.stderr
 
