@@ -136,21 +136,58 @@ def sweep_job_overrides(config) -> list[list[str]]:
     return BasicSweeper.split_arguments(parsed, None)[0]
 
 
-def sweep_job_configs(config) -> tuple[list[dict], list[str], int]:
+def sweep_job_configs(config, exact: bool = False) -> tuple[list[dict], list[str], int]:
     """Each job's resolved config (without ``hydra``), the problems found composing them,
-    and the number of jobs."""
+    and the number of jobs.
+
+    Hydra composes each job from scratch (~70 ms); here the jobs that choose the same
+    config groups share one composition, and each job's value overrides are applied to a
+    copy with Hydra's own function (``exact``: compose every job as Hydra does). A job
+    whose overrides fail that way is composed again exactly, for Hydra's own message.
+    """
+    import copy
+
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
     from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
 
     from .app import _job_cfg_from_root
 
     loader = GlobalHydra.instance().config_loader()
+    parser = OverridesParser.create(config_loader=loader)
     jobs, problems = [], []
     batches = sweep_job_overrides(config)
+    groups_of: dict[str, bool] = {}
+    composed: dict[tuple, object] = {}
+
+    def is_group(override) -> bool:
+        key = override.key_or_group
+        if key not in groups_of:
+            try:
+                groups_of[key] = bool(loader.get_group_options(key))
+            except Exception:
+                groups_of[key] = False
+        return groups_of[key]
+
     for overrides in batches:
         bad = [p for p in map(_group_problem, overrides) if p]
         if bad:
             problems += bad
             continue
+        try:
+            if exact:
+                raise LookupError
+            parsed = parser.parse_overrides(list(overrides))
+            groups = tuple(o.input_line for o in parsed if is_group(o))
+            values = [o for o in parsed if not is_group(o)]
+            if groups not in composed:
+                composed[groups] = loader.load_sweep_config(config, list(groups))
+            cfg = copy.deepcopy(composed[groups])
+            ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
+            jobs.append(_job_cfg_from_root(cfg))
+            continue
+        except Exception:
+            pass
         try:
             cfg = loader.load_sweep_config(config, list(overrides))
             jobs.append(_job_cfg_from_root(cfg))

@@ -337,3 +337,26 @@ def test_the_check_before_a_sweep_catches_every_bad_value_a_job_would_record():
     for where, value, message in BAD_VALUES:
         problems = job_problems(_job(where, value))
         assert any(re.search(message, p) for p in problems), (where, value, problems)
+
+
+@pytest.mark.parametrize("experiment", ["paper_fig_dtwd", "iiwa_fig6", "paper_table1"])
+def test_the_quick_job_composition_equals_hydras(experiment):
+    """The check shares one composition per group choice; each job equals Hydra's own."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    from lfdbench import app  # noqa: F401  (plugin configs, resolvers)
+    from lfdbench.validate import sweep_job_configs
+
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_module("lfdbench.conf", version_base="1.3"):
+            cfg = compose("config", overrides=[f"+experiment={experiment}", "seed=3",
+                                               "integrator.rtol=1e-5"], return_hydra_config=True)
+            quick, problems, n = sweep_job_configs(cfg)
+            exact, problems_exact, n_exact = sweep_job_configs(cfg, exact=True)
+    finally:
+        GlobalHydra.instance().clear()
+    assert problems == problems_exact == [] and n == n_exact == len(quick) > 1
+    assert quick == exact
+    assert {j["seed"] for j in quick} == {3} and {j["integrator"]["rtol"] for j in quick} == {1e-5}
