@@ -25,7 +25,7 @@ retry_failed: false    # rerun jobs whose record says failed
 timeout_s: 1800        # per-job wall-clock limit; 0 runs in-process without a limit
 figures: true
 save_rollouts: true
-progress: true         # stage display in interactive single runs
+progress: true         # on a terminal: the stage of a single run, the live display of a sweep
 
 hydra:
   run:

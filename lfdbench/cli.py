@@ -31,7 +31,10 @@ OUTPUT_ERRNOS = (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EPERM, errno.E
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("help", "-h", "--help"):
-        print(help_text())
+        try:
+            print(help_text(), flush=True)
+        except BrokenPipeError:  # lfdbench help | head
+            sys.stdout = open(os.devnull, "w")
         return 0
     if argv and argv[0] in SUBCOMMANDS:
         try:

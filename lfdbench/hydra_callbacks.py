@@ -91,8 +91,10 @@ class SweepReport(Callback):
         except OutputError:  # the sweeper's own folder creation reports it, once, next
             pass
         launcher = config.hydra.get("launcher") or {}
+        live = bool(config.get("progress", True)) and sys.stderr.isatty()
         progress.current = progress.SweepMonitor(
-            sweep_dir, n_jobs, name=sweep_dir.name, workers=launcher.get("n_jobs") or 1).start()
+            sweep_dir, n_jobs, name=sweep_dir.name, workers=launcher.get("n_jobs") or 1,
+            live=live).start()
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         from .report import write_report
