@@ -108,10 +108,13 @@ def hydra_app(cfg: DictConfig):
     def on_stage(stage: str):
         # runs in the job's forked child: the parent (or the sweep's monitor) reads it
         state["stage"] = stage
-        if multirun:
-            progress.write_status(status, job=spec.id, label=label, **state)
-        elif interactive:
-            print(f"\r... {stage[:60]:<60}", end="", file=sys.stderr, flush=True)
+        try:
+            if multirun:
+                progress.write_status(status, job=spec.id, label=label, **state)
+            elif interactive:
+                print(f"\r... {stage[:60]:<60}", end="", file=sys.stderr, flush=True)
+        except Exception:  # progress never fails a job
+            pass
 
     def on_note(text: str):
         if live:
