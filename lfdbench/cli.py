@@ -2,7 +2,9 @@
 
 ``lfdbench [hydra overrides]`` runs a job (``-m`` for a sweep); the
 sub-commands ``list``, ``check-method NAME``, ``check-task NAME``, ``report DIR``,
-``index DIR`` and ``cite DIR`` do the rest.
+``index DIR``, ``cite DIR`` and ``publish OUTPUT_DIR results/NAME`` do the rest;
+``lfdbench help`` (or ``--help``) lists them with the config groups, ``--hydra-help`` is
+Hydra's own help. The same runner is behind the Python API (:mod:`lfdbench.api`).
 
 Exit codes: 0 success; 1 a run failed or an unexpected error; 2 bad
 configuration or usage; 3 invalid demonstrations; 4 a plugin breaks the
@@ -18,7 +20,9 @@ import sys
 
 from .errors import ConfigError, LfdBenchError
 
-SUBCOMMANDS = ("list", "check-method", "check-task", "report", "index", "cite")
+SUBCOMMANDS = ("list", "check-method", "check-task", "report", "index", "cite", "publish")
+#: exit code of a command stopped by Ctrl-C (128 + SIGINT)
+INTERRUPTED = 130
 #: OSErrors that mean "the outputs cannot be written here" (exit code 6)
 OUTPUT_ERRNOS = (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC,
                  errno.EDQUOT, errno.EISDIR, errno.ENOENT)
@@ -26,6 +30,12 @@ OUTPUT_ERRNOS = (errno.ENOTDIR, errno.EEXIST, errno.EACCES, errno.EPERM, errno.E
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("help", "-h", "--help"):
+        try:
+            print(help_text(), flush=True)
+        except BrokenPipeError:  # lfdbench help | head
+            sys.stdout = open(os.devnull, "w")
+        return 0
     if argv and argv[0] in SUBCOMMANDS:
         try:
             return _subcommand(argv)
@@ -51,12 +61,25 @@ def _run_hydra(argv: list[str]) -> int:
     user_full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ["HYDRA_FULL_ERROR"] = "1"
     from . import hydra_callbacks
+    from .validate import Abort, InvalidJobsError
 
     hydra_callbacks.reset_sweep_exit_code()
     try:
-        hydra_app()
+        try:
+            hydra_app()
+        except Abort as abort:  # raised by a callback, through Hydra
+            raise abort.error from None
+    except KeyboardInterrupt:
+        return _interrupted()
     except SystemExit as exc:
         return int(exc.code or 0) if not isinstance(exc.code, str) else 1
+    except InvalidJobsError as exc:
+        for line in exc.problems:
+            print(f"lfdbench: error: {line}", file=sys.stderr)
+        n = f"any of the {exc.n_jobs} jobs" if exc.n_jobs > 1 else "the job"
+        print(f"lfdbench: nothing was run or written; fix the above and run again "
+              f"(checked before starting {n})", file=sys.stderr)
+        return exc.exit_code
     except LfdBenchError as exc:
         print(f"lfdbench: error: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -83,14 +106,113 @@ def _lfdbench_cause(exc: BaseException) -> LfdBenchError | None:
     return None
 
 
+def _interrupted() -> int:
+    """One line for Ctrl-C: how far the sweep got, and that running it again resumes."""
+    import signal
+
+    from . import progress
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while we tidy up
+    try:
+        monitor, progress.current = progress.current, None
+        if monitor is not None:
+            monitor.stop()
+            c = monitor.counts()
+            for status in (monitor.sweep_dir / progress.STATUS_DIR).glob("*"):
+                progress.clear_status(status)
+            try:
+                (monitor.sweep_dir / progress.STATUS_DIR).rmdir()
+            except OSError:
+                pass
+            print(f"\ninterrupted: {c['done']} of {monitor.n_jobs or '?'} jobs finished; run the "
+                  "same command again to resume", file=sys.stderr, flush=True)
+        else:
+            print("\ninterrupted: the run was stopped before it finished; run the same "
+                  "command again to redo it", file=sys.stderr, flush=True)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+    return INTERRUPTED
+
+
+def help_text() -> str:
+    """``lfdbench help``: the sub-commands, the config groups with every plugin, Hydra's help."""
+    from . import registry
+
+    methods = list(registry.available("method")) or ["METHOD"]
+    m1, m2 = methods[0], methods[-1]
+    t1 = next(iter(registry.available("task")), "TASK")
+    lines = [
+        "usage: lfdbench [OVERRIDE ...]            run one job (Hydra overrides, key=value)",
+        "       lfdbench -m [OVERRIDE ...]         run a sweep (comma-separated values, glob(*))",
+        "       lfdbench COMMAND [ARGS]",
+        "",
+        "examples:",
+        f"  lfdbench method={m1} task={t1}",
+        f"  lfdbench -m method={m1},{m2} seed=0,1 name=my_grid",
+        "  lfdbench -m 'method=glob(*)' hydra/launcher=local_parallel",
+        "  lfdbench +experiment=NAME                (an overlay in conf/experiment/)",
+        "",
+        "commands:",
+        "  list                          every method and task with its source and version",
+        "  check-method NAME [NAME ...]  check a method plugin against the contract",
+        "  check-task NAME [NAME ...]    check a task plugin against the contract",
+        "  report DIR [--out OUT]        tables and index.html from the run records under DIR",
+        "  index DIR                     DIR/README.md and DIR/index.html linking every folder",
+        "  cite DIR                      BibTeX of everything the run records under DIR used",
+        "  publish OUTPUT_DIR results/NAME  copy a finished sweep into results/ and report it",
+        "  help                          this text",
+        "",
+        "config groups (choose with method=NAME, task=NAME; set parameters with method.KEY=VALUE):",
+    ]
+    for kind in ("method", "task"):
+        lines.append(f"  {kind}:")
+        for name, info in registry.available(kind).items():
+            try:
+                cls = info.load()
+                doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+            except LfdBenchError as exc:
+                doc = f"(cannot be loaded: {str(exc).splitlines()[0]})"
+            where = "" if info.source == "built-in" else f" [{info.source}]"
+            lines.append(f"    {name:<12} {doc}{where}")
+    lines += [
+        "  experiment (+experiment=NAME): overlays in conf/experiment/ and plugin packages",
+        "  hydra/launcher: local_parallel (joblib, 2 workers), slurm, submitit_local_exec",
+        "",
+        "settings: seed, integrator.*, name, output_root, force, retry_failed, timeout_s, figures,",
+        "  save_rollouts, progress (see conf/config.yaml; a job's parameters: lfdbench list,",
+        "  or lfdbench method=NAME --cfg job)",
+        "",
+        "Hydra's own help (its flags, --cfg, --info, shell completion): lfdbench --hydra-help",
+        "Python API: import lfdbench.api (run, sweep, load_run, records, report); see README.md",
+        "exit codes: 0 ok; 1 a run failed; 2 bad configuration; 3 invalid demonstrations;",
+        "  4 a plugin breaks the contract; 5 a fit failed; 6 outputs cannot be written; 130 Ctrl-C",
+    ]
+    return "\n".join(lines)
+
+
 def _report_hydra_error(exc: Exception) -> int:
     """One line for an error Hydra or a launcher raised; re-raise anything unexpected."""
     from hydra.errors import CompactHydraException
 
     from .records import output_error
 
+    if isinstance(exc, CompactHydraException) and "Could not override" in str(exc):
+        # a misspelled key on the command line: one line with a hint, a usage error
+        from .validate import _composition_problem
+
+        print(f"lfdbench: error: {_composition_problem(exc, [], {})}", file=sys.stderr)
+        return 2
     if isinstance(exc, CompactHydraException):  # composition errors, as Hydra prints them
+        import re
+
+        from . import registry
+
         print(str(exc), file=sys.stderr)
+        m = re.search(r"Could not find '(method|task)/([^']+)'", str(exc))
+        if m:
+            hint = registry.did_you_mean(m.group(2), registry.available(m.group(1)))
+            if hint:
+                print(f"lfdbench: {hint[2:]}", file=sys.stderr)
         if exc.__cause__ is not None:
             print(str(exc.__cause__), file=sys.stderr)
         return 1
@@ -119,11 +241,27 @@ def _subcommand(argv: list[str]) -> int:
     p = sub.add_parser("report", help="tables from the run records under DIR")
     p.add_argument("dir")
     p.add_argument("--out", default=None, help="output folder (default: DIR)")
-    p = sub.add_parser("index", help="write DIR/README.md linking every experiment's pages")
+    p = sub.add_parser("index", help="write DIR/README.md and DIR/index.html linking every "
+                                     "experiment's pages")
     p.add_argument("dir")
     p = sub.add_parser("cite", help="BibTeX of everything the run records under DIR used")
     p.add_argument("dir")
+    p = sub.add_parser("publish", help="copy the finished runs of OUTPUT_DIR into results/NAME, "
+                                       "then report it and rewrite the index")
+    p.add_argument("source", metavar="OUTPUT_DIR")
+    p.add_argument("dest", metavar="results/NAME")
+    p.add_argument("--replace", action="store_true",
+                   help="remove run folders in the destination that OUTPUT_DIR does not have")
     args = parser.parse_args(argv)
+
+    if args.command == "publish":
+        from pathlib import Path
+
+        from .publish import publish
+
+        for line in publish(Path(args.source), Path(args.dest), replace=args.replace):
+            print(line)
+        return 0
 
     if args.command == "list":
         return _list()
@@ -146,6 +284,8 @@ def _subcommand(argv: list[str]) -> int:
         folder = Path(args.dir)
         if not folder.is_dir():
             raise ConfigError(f"no such folder: {folder}")
+        if not any(folder.rglob("run.json")):
+            raise ConfigError(f"no run records (run.json) under {folder}; nothing to report")
         for path in write_report(folder, out_dir=Path(args.out) if args.out else None):
             print(f"wrote {path}")
         return 0
@@ -154,7 +294,12 @@ def _subcommand(argv: list[str]) -> int:
 
         from .report import write_index
 
-        print(f"wrote {write_index(Path(args.dir))}")
+        folder = Path(args.dir)
+        if not folder.is_dir():
+            raise ConfigError(f"no such folder: {folder}")
+        readme = write_index(folder)
+        print(f"wrote {readme}")
+        print(f"wrote {folder / 'index.html'}")
         return 0
     if args.command == "cite":
         from pathlib import Path

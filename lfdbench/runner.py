@@ -271,7 +271,8 @@ def _run_locked(spec: JobSpec, job_cfg: dict, job_dir: Path, on_stage) -> dict:
 
     ctx = mp.get_context("fork")
     reader, writer = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid(), writer),
+    # fork: on_stage reaches the child as it is (it reports through a file, see lfdbench.progress)
+    proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid(), writer, on_stage),
                        daemon=False)
     proc.start()
     writer.close()
@@ -306,7 +307,7 @@ def _run_locked(spec: JobSpec, job_cfg: dict, job_dir: Path, on_stage) -> dict:
     return record
 
 
-def _child(spec: JobSpec, job_dir: str, parent_pid: int, conn):
+def _child(spec: JobSpec, job_dir: str, parent_pid: int, conn, on_stage=None):
     code = 0
     try:
         os.setsid()  # the job's own process group: a timeout kills all it started
@@ -315,7 +316,7 @@ def _child(spec: JobSpec, job_dir: str, parent_pid: int, conn):
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     _die_with_parent(parent_pid)
     try:
-        execute_job(spec, Path(job_dir))
+        execute_job(spec, Path(job_dir), on_stage=on_stage)
     except OutputError as exc:  # no record: the parent raises it
         code = OutputError.exit_code
         try:
