@@ -8,6 +8,7 @@ one sub-folder per job, named by :func:`lfdbench.runner.job_id` through the
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -19,6 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import runner
 from .configs import register_plugin_configs
+from .slurm import LAUNCHER_ENV
 
 register_plugin_configs()  # method/<name> and task/<name>, from the plugins' constructors
 
@@ -89,6 +91,7 @@ def _sweep_total(sweep_dir: Path) -> int | None:
 def hydra_app(cfg: DictConfig):
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
+    os.environ[LAUNCHER_ENV] = str(hc.runtime.choices.get("hydra/launcher") or "basic")
     job_cfg = _job_cfg_from_root(cfg)
     job_dir = Path(hc.runtime.output_dir)
     interactive = (not multirun) and sys.stderr.isatty() and job_cfg.get("progress", True)

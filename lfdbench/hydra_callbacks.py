@@ -52,11 +52,24 @@ def _sweep_key(command: str) -> str:
     return " ".join(overlays) or command
 
 
+def _this_process() -> dict:
+    """Who writes the report: the sweep's own process (under SLURM: the submitting one)."""
+    import os
+    import socket
+
+    return {"host": socket.gethostname(), "pid": os.getpid(),
+            "slurm_job_id": os.environ.get("SLURM_JOB_ID")}
+
+
 class SweepReport(Callback):
     """Writes ``.lfdbench_sweep.json`` at the start and the tables at the end of a sweep."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
+        if "submitit_launcher.SlurmLauncher" in str(config.hydra.launcher.get("_target_")):
+            from .slurm import use_state_watcher
+
+            use_state_watcher()  # job states from scontrol where sacct has no accounting
         try:
             (sweep_dir / ".lfdbench_progress").unlink(missing_ok=True)
         except OSError:  # an unusable folder is reported once, by the sweeper, next
@@ -87,7 +100,8 @@ class SweepReport(Callback):
                 made = json.loads(manifest.read_text())
                 launcher = config.hydra.get("launcher") or {}
                 made.update(finished=now_iso(), wall_s=round(time.time() - started, 1),
-                            workers=launcher.get("n_jobs"), machine=machine_summary())
+                            workers=launcher.get("n_jobs") or launcher.get("array_parallelism"),
+                            machine=machine_summary(), report_by=_this_process())
                 atomic_write_json(manifest, made)
             except (OSError, ValueError, OutputError) as exc:
                 print(f"lfdbench: could not record the sweep's wall time: {exc}", file=sys.stderr)

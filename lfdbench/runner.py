@@ -24,7 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import registry
+from . import registry, slurm
 from .errors import ConfigError, FitFailed, InvalidDemonstrationError, LfdBenchError, OutputError
 from .integrate import IntegratorSettings
 from .records import (RUN_SCHEMA, CorruptRecordError, atomic_write_json, atomic_write_npz,
@@ -184,7 +184,8 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
         rerun_failed = job_cfg.get("retry_failed", False) and existing["status"] == "failed"
         same_job = existing.get("job_hash") == spec.hash and \
             (existing.get("task") or {}).get("id") == spec.task_id
-        if same_job and not rerun_failed:
+        cancelled = existing.get("failure_kind") == "cancelled"  # by SLURM: not the job's doing
+        if same_job and not rerun_failed and not cancelled:
             existing["_reused"] = True
             return existing
     job_dir.mkdir(parents=True, exist_ok=True)
@@ -199,8 +200,17 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
 
     ctx = mp.get_context("fork")
     proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid()), daemon=False)
-    proc.start()
-    proc.join(timeout)
+    try:
+        with slurm.stop_signals():  # SLURM's SIGTERM / time-limit signal (no-op elsewhere)
+            proc.start()
+            proc.join(timeout)
+    except slurm.Stopped as stop:
+        if proc.pid is not None:
+            _kill(proc)
+        if stop.kind == "preempted":  # unfinished: submitit requeues it
+            slurm.hand_back(stop)
+        return finished_record(job_dir) or _write_failure(spec, job_dir, stop.kind,
+                                                          stop.message, started)
     if proc.is_alive():
         _kill(proc)
         return _write_failure(spec, job_dir, "timeout",
@@ -217,6 +227,7 @@ def run_job(job_cfg: dict, job_dir, *, on_stage: Callable[[str], None] | None = 
 
 def _child(spec: JobSpec, job_dir: str, parent_pid: int):
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+    slurm.child_ignores_stop_signals()
     _die_with_parent(parent_pid)
     try:
         execute_job(spec, Path(job_dir))
@@ -286,6 +297,7 @@ def _base_record(spec: JobSpec) -> dict:
         "metric_notes": {},
         "timings": {},
         "environment": environment_info(),
+        "execution": slurm.execution_info(),  # launcher, SLURM job and node (not in the hash)
         "started": now_iso(),
     }
 
