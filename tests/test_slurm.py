@@ -1,0 +1,225 @@
+"""Sweeps on a real SLURM cluster: the single-node one of ``scripts/slurm_local.sh``.
+
+These tests run only where that cluster is up (``bash scripts/slurm_local.sh start``, which
+``scripts/test.sh`` does where it can); elsewhere they skip, saying why. Jobs are tiny
+(LASA on a 2 x 2 grid, the toy plugin's methods) and the launcher is
+``hydra/launcher=slurm_local`` (partition ``debug``, 2 jobs at a time).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from lfdbench.records import read_run_record
+
+from conftest import run_cli
+
+
+def _cluster_down_reason() -> str | None:
+    if shutil.which("sinfo") is None:
+        return "no SLURM here (sinfo absent): run `bash scripts/slurm_local.sh start` as root"
+    try:
+        out = subprocess.run(["sinfo", "-h", "-p", "debug", "-t", "idle,mix,alloc", "-o", "%n"],
+                             capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"sinfo failed ({exc})"
+    if out.returncode != 0 or not out.stdout.strip():
+        return ("no SLURM partition `debug` up (`bash scripts/slurm_local.sh start`): "
+                + (out.stderr.strip() or "no node idle or allocated"))
+    return None
+
+
+_DOWN = _cluster_down_reason()
+pytestmark = pytest.mark.skipif(_DOWN is not None, reason=_DOWN or "")
+
+SLURM = "hydra/launcher=slurm_local"
+FAST = ["task.horizon_factor=3", "task.grid_per_axis=2", "figures=false"]
+TIMINGS = ("TrainingTime", "IntegrationSpeed")  # measured, not computed: they differ run to run
+
+
+def _records(folder: Path) -> dict[str, dict]:
+    return {p.parent.name: read_run_record(p) for p in folder.glob("*/run.json")}
+
+
+def _wait_for(condition, what: str, timeout: float = 240.0):
+    deadline = time.time() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.time() > deadline:
+            raise AssertionError(f"gave up waiting for {what}")
+        time.sleep(0.5)
+
+
+def _start(args: list[str], cwd: Path, tag: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "lfdbench.cli", *args], cwd=cwd,
+                            stdout=open(cwd / f"{tag}.out", "w"),
+                            stderr=open(cwd / f"{tag}.err", "w"), start_new_session=True,
+                            env=os.environ.copy())
+
+
+def _array_ids(sweep: Path) -> set[str]:
+    """The SLURM array job ids a sweep submitted (its submitit folders are named by them)."""
+    return {p.name.split("_")[0] for p in (sweep / ".submitit").glob("*_*") if p.is_dir()}
+
+
+def _in_queue(array_id: str) -> list[str]:
+    out = subprocess.run(["squeue", "-h", "-r", "-j", array_id, "-o", "%i %T"],
+                         capture_output=True, text=True).stdout
+    return out.split("\n") if out.strip() else []
+
+
+def _task_running(sweep: Path, task: int) -> str | None:
+    """The SLURM id ``<array>_<task>`` once that array task runs a forked job."""
+    for aid in _array_ids(sweep):
+        log = sweep / ".submitit" / f"{aid}_{task}" / f"{aid}_{task}_0_log.out"
+        if log.is_file() and "Loading pickle" in log.read_text():
+            return f"{aid}_{task}"
+    return None
+
+
+# -- 1. the same records and tables as joblib; the report once, on the submitting side -----
+def test_slurm_sweep_gives_the_joblib_records_and_one_report(tmp_path):
+    grid = ["-m", "method=vfp,dmp", "task=lasa", "task.shape=Angle,GShape,JShape", *FAST,
+            f"output_root={tmp_path}"]
+    proc = _start([*grid, SLURM, "name=slurm"], tmp_path, "slurm")
+    assert proc.wait(timeout=600) == 0, (tmp_path / "slurm.err").read_text()[-3000:]
+    joblib = run_cli([*grid, "hydra/launcher=local_parallel", "name=joblib"], cwd=tmp_path)
+    assert joblib.returncode == 0, joblib.stderr[-3000:]
+    err = (tmp_path / "slurm.err").read_text()
+    assert "Bypassing sacct error" not in err and "Traceback" not in err
+
+    slurm_recs, joblib_recs = _records(tmp_path / "slurm"), _records(tmp_path / "joblib")
+    assert len(slurm_recs) == 6 and slurm_recs.keys() == joblib_recs.keys()
+    nodes = set(subprocess.run(["sinfo", "-h", "-p", "debug", "-o", "%n"], capture_output=True,
+                               text=True).stdout.split())
+    (array_id,) = _array_ids(tmp_path / "slurm")
+    task_ids = set()
+    for job, rec in slurm_recs.items():
+        other = joblib_recs[job]
+        assert rec["status"] == other["status"] == "ok"
+        assert rec["job_hash"] == other["job_hash"]
+        for name, value in rec["metrics"].items():
+            if name not in TIMINGS:
+                assert value == other["metrics"][name], (job, name)
+        ex = rec["execution"]
+        assert ex["launcher"] == "slurm_local" and ex["slurm"]["node"] in nodes
+        assert ex["slurm"]["array_job_id"] == array_id and ex["slurm"]["job_id"].isdigit()
+        task_ids.add(ex["slurm"]["array_task_id"])
+        assert other["execution"]["launcher"] == "local_parallel"
+        assert "slurm" not in other["execution"]
+    assert task_ids == {str(i) for i in range(6)}
+
+    for table in ["runs.csv", *(p.name for p in (tmp_path / "joblib").glob("table1_*.csv"))]:
+        a = pd.read_csv(tmp_path / "slurm" / table, index_col=0)
+        b = pd.read_csv(tmp_path / "joblib" / table, index_col=0)
+        if table == "runs.csv":
+            a, b = (t.drop(columns=list(TIMINGS)).sort_values("job_id").reset_index(drop=True)
+                    for t in (a, b))
+        else:
+            a, b = a.drop(index=list(TIMINGS)), b.drop(index=list(TIMINGS))
+        pd.testing.assert_frame_equal(a, b)
+
+    # the report: written once, by the sweep's own process, never by a SLURM job
+    wrote = [line for line in (tmp_path / "slurm.out").read_text().splitlines()
+             if line.startswith("wrote ")]
+    assert wrote and len(wrote) == len(set(wrote))
+    assert any(line.endswith("/runs.csv") for line in wrote)
+    made = json.loads((tmp_path / "slurm" / ".lfdbench_sweep.json").read_text())
+    assert made["report_by"]["pid"] == proc.pid and made["report_by"]["slurm_job_id"] is None
+    for log in (tmp_path / "slurm" / ".submitit").glob("*/*_log.*"):
+        assert "wrote " not in log.read_text(), log
+
+
+# -- 2. scancel of one running array task ---------------------------------------------------
+def test_scancelled_task_is_recorded_the_others_finish_and_a_rerun_completes_it(toy_plugin,
+                                                                                 tmp_path):
+    # array task 0 sleeps 25 s in its fit; tasks 1 and 2 are quick
+    args = ["-m", SLURM, "method=toy_faulty", "method.mode=hang", "method.hang_s=25,0,0.1",
+            *FAST, f"output_root={tmp_path}", "name=cancel"]
+    sweep = tmp_path / "cancel"
+    proc = _start(args, tmp_path, "a")
+    victim = _wait_for(lambda: _task_running(sweep, 0), "array task 0 to start")
+    time.sleep(3)  # into its fit
+    subprocess.run(["scancel", victim], check=True)
+    assert proc.wait(timeout=300) == 0, (tmp_path / "a.err").read_text()[-3000:]
+    recs = {r["method"]["params"]["hang_s"]: r for r in _records(sweep).values()}
+    assert sorted(recs) == [0.0, 0.1, 25.0]
+    assert recs[0.0]["status"] == recs[0.1]["status"] == "ok"
+    cancelled = recs[25.0]
+    assert cancelled["status"] == "failed" and cancelled["failure_kind"] == "cancelled"
+    assert cancelled["error"].startswith("cancelled by SLURM (SIGTERM")
+    assert cancelled["execution"]["slurm"]["job_id"]  # the record names the SLURM job
+    runs = pd.read_csv(sweep / "runs.csv")
+    assert sorted(runs.status) == ["failed", "ok", "ok"]  # the report shows it
+
+    out = run_cli(args, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    again = {r["method"]["params"]["hang_s"]: r for r in _records(sweep).values()}
+    assert all(r["status"] == "ok" for r in again.values())
+    assert again[25.0]["started"] != cancelled["started"]  # redone
+    for quick in (0.0, 0.1):  # reused, not redone
+        assert again[quick]["started"] == recs[quick]["started"]
+
+
+# -- 3. SLURM's time limit ------------------------------------------------------------------
+def test_slurm_time_limit_is_recorded_as_timeout(toy_plugin, tmp_path):
+    """A 1-minute SLURM limit on a job that sleeps 5 minutes, lfdbench's own limit far off.
+
+    ``warned``: submitit's USR2, signal_delay_s (30 s) before the limit; ``term``: no USR2
+    (the signal replaced by SIGURG, ignored), so SLURM's SIGTERM at the limit.
+    """
+    base = [SLURM, "method=toy_faulty", "method.mode=hang", "method.hang_s=300",
+            "timeout_s=900", "hydra.launcher.timeout_min=1", *FAST, f"output_root={tmp_path}"]
+    warned = _start(["-m", *base, "name=warned", "hydra.launcher.signal_delay_s=30"],
+                    tmp_path, "warned")
+    term = _start(["-m", *base, "name=term",
+                   "hydra.launcher.additional_parameters={signal:URG@5}"], tmp_path, "term")
+    for proc, tag in ((warned, "warned"), (term, "term")):
+        assert proc.wait(timeout=400) == 0, (tmp_path / f"{tag}.err").read_text()[-3000:]
+    for tag, signame in (("warned", "USR2"), ("term", "SIGTERM")):
+        (rec,) = _records(tmp_path / tag).values()
+        assert rec["status"] == "failed" and rec["failure_kind"] == "timeout", rec["error"]
+        assert "SLURM's time limit of 00:01:00" in rec["error"] and signame in rec["error"]
+        assert 20 <= rec["timings"]["total_s"] <= 100
+        assert pd.read_csv(tmp_path / tag / "runs.csv").failure_kind.tolist() == ["timeout"]
+
+
+# -- 4. the sweep process killed mid-sweep --------------------------------------------------
+def test_killed_sweep_process_leaves_its_jobs_running_and_a_rerun_reuses_them(toy_plugin,
+                                                                              tmp_path):
+    args = ["-m", SLURM, "method=toy_faulty", "method.mode=hang",
+            "method.hang_s=4,5,6,7,8,9", *FAST, f"output_root={tmp_path}", "name=killed"]
+    sweep = tmp_path / "killed"
+    proc = _start(args, tmp_path, "a")
+    _wait_for(lambda: list(sweep.glob("*/run.json")), "a first finished job")
+    os.kill(proc.pid, signal.SIGKILL)  # the login node's sweep process, alone
+    proc.wait(timeout=30)
+    first = _records(sweep)
+    assert 1 <= len(first) < 6, "the sweep ended before it was killed: nothing tested"
+    (array_id,) = _array_ids(sweep)
+    _wait_for(lambda: not _in_queue(array_id), "the submitted jobs to finish", 300)
+    done = _records(sweep)
+    assert len(done) == 6 and all(r["status"] == "ok" for r in done.values())
+    assert not (sweep / "runs.csv").exists()  # the killed sweep made no report
+
+    out = run_cli(args, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    final = _records(sweep)
+    # no fit done twice: every record is the one the first sweep's jobs wrote
+    assert {k: r["started"] for k, r in final.items()} == {k: r["started"] for k, r in done.items()}
+    (rerun_id,) = _array_ids(sweep) - {array_id}
+    logs = "".join(p.read_text() for p in (sweep / ".submitit").glob(f"{rerun_id}_*/*_log.out"))
+    assert logs.count(", reused") == 6
+    assert len(pd.read_csv(sweep / "runs.csv")) == 6
