@@ -80,12 +80,32 @@ def _in_queue(array_id: str) -> list[str]:
     return out.split("\n") if out.strip() else []
 
 
+def _forked(job_id: str) -> bool:
+    """Whether SLURM job ``job_id`` runs a forked lfdbench job (a submitit process's copy)."""
+    out = subprocess.run(["scontrol", "listpids", job_id], capture_output=True, text=True).stdout
+    pids = {int(w[0]) for w in (line.split() for line in out.splitlines()[1:]) if w}
+    procs = {}  # pid: (parent pid, command line) of submitit's job processes
+    for pid in pids:
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+            ppid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if b"submitit.core._submit" in cmd and not cmd.startswith(b"srun"):
+            procs[pid] = (ppid, cmd)
+    return any(ppid in procs and procs[ppid][1] == cmd for ppid, cmd in procs.values())
+
+
 def _task_running(sweep: Path, task: int) -> str | None:
-    """The SLURM id ``<array>_<task>`` once that array task runs a forked job."""
+    """The SLURM id ``<array>_<task>`` once that array task runs its forked job."""
     for aid in _array_ids(sweep):
-        log = sweep / ".submitit" / f"{aid}_{task}" / f"{aid}_{task}_0_log.out"
-        if log.is_file() and "Loading pickle" in log.read_text():
-            return f"{aid}_{task}"
+        out = subprocess.run(["squeue", "-h", "-r", "-j", aid, "-o", "%i %A %T"],
+                             capture_output=True, text=True).stdout.split("\n")
+        for line in out:
+            words = line.split()
+            if len(words) == 3 and words[0] == f"{aid}_{task}" and words[2] == "RUNNING" \
+                    and _forked(words[1]):
+                return words[0]
     return None
 
 
@@ -151,7 +171,7 @@ def test_scancelled_task_is_recorded_the_others_finish_and_a_rerun_completes_it(
     sweep = tmp_path / "cancel"
     proc = _start(args, tmp_path, "a")
     victim = _wait_for(lambda: _task_running(sweep, 0), "array task 0 to start")
-    time.sleep(3)  # into its fit
+    time.sleep(1)  # into its fit
     subprocess.run(["scancel", victim], check=True)
     assert proc.wait(timeout=300) == 0, (tmp_path / "a.err").read_text()[-3000:]
     recs = {r["method"]["params"]["hang_s"]: r for r in _records(sweep).values()}
