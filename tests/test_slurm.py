@@ -205,14 +205,16 @@ def test_slurm_time_limit_is_recorded_as_timeout(toy_plugin, tmp_path):
     warned = _start(["-m", *base, "name=warned", "hydra.launcher.signal_delay_s=30"],
                     tmp_path, "warned")
     term = _start(["-m", *base, "name=term",
-                   "hydra.launcher.additional_parameters={signal:URG@5}"], tmp_path, "term")
+                   "+hydra.launcher.additional_parameters.signal=URG@5"], tmp_path, "term")
     for proc, tag in ((warned, "warned"), (term, "term")):
         assert proc.wait(timeout=400) == 0, (tmp_path / f"{tag}.err").read_text()[-3000:]
     for tag, signame in (("warned", "USR2"), ("term", "SIGTERM")):
         (rec,) = _records(tmp_path / tag).values()
         assert rec["status"] == "failed" and rec["failure_kind"] == "timeout", rec["error"]
         assert "SLURM's time limit of 00:01:00" in rec["error"] and signame in rec["error"]
-        assert 20 <= rec["timings"]["total_s"] <= 100
+        # USR2 comes signal_delay_s (30 s) before the limit or up to a minute earlier; SIGTERM
+        # at the limit (60 s); either way long before the job's own 300 s
+        assert rec["timings"]["total_s"] < 90
         assert pd.read_csv(tmp_path / tag / "runs.csv").failure_kind.tolist() == ["timeout"]
 
 
