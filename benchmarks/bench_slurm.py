@@ -53,9 +53,12 @@ def run_sweep(launcher: str, out: Path, name: str) -> dict:
     recs = [json.loads(p.read_text()) for p in (out / name).glob("*/run.json")]
     assert len(recs) == len(SHAPES) * len(METHODS), len(recs)
     jobs_s = sum(r["timings"]["total_s"] for r in recs)
+    fit_s = sum(sum((r["timings"].get("fit_s") or {}).values()) for r in recs)
+    eval_s = sum(r["timings"].get("evaluate_s") or 0 for r in recs)
     metrics = {r["job_id"]: {k: v for k, v in r["metrics"].items() if k not in TIMINGS}
                for r in recs}
-    return {"launcher": launcher, "wall_s": wall, "jobs_s": jobs_s, "n_jobs": len(recs),
+    return {"launcher": launcher, "wall_s": wall, "jobs_s": jobs_s, "fit_s": fit_s,
+            "evaluate_s": eval_s, "n_jobs": len(recs),
             "ok": sum(r["status"] == "ok" for r in recs), "metrics": metrics}
 
 
@@ -75,7 +78,8 @@ def to_markdown(runs: list[dict], meta: dict) -> str:
              "1 GB per job). Each launcher ran it "
              f"{meta['repeats']} times, alternating, each into a fresh folder.", "",
              "| launcher | wall s (median) | wall s (runs) | jobs' own s (median sum) | "
-             "overhead per job s | jobs ok |", "|---|---|---|---|---|---|"]
+             "of which fit / evaluate s | overhead per job s | jobs ok |",
+             "|---|---|---|---|---|---|---|"]
     for launcher in LAUNCHERS:
         mine = [r for r in runs if r["launcher"] == launcher]
         wall = statistics.median(r["wall_s"] for r in mine)
@@ -83,11 +87,16 @@ def to_markdown(runs: list[dict], meta: dict) -> str:
         # wall time the 2 slots spent beyond the jobs' own time, per job
         overhead = (wall * PARALLEL - jobs) / n
         each = ", ".join(f"{r['wall_s']:.1f}" for r in mine)
-        lines.append(f"| {launcher} | {wall:.1f} | {each} | {jobs:.1f} | "
+        fit = statistics.median(r["fit_s"] for r in mine)
+        ev = statistics.median(r["evaluate_s"] for r in mine)
+        lines.append(f"| {launcher} | {wall:.1f} | {each} | {jobs:.1f} | {fit:.1f} / {ev:.1f} | "
                      f"{overhead:.2f} | {min(r['ok'] for r in mine)}/{n} |")
     lines += ["", "Overhead per job = (wall x 2 slots - the jobs' own time) / jobs: start-up of "
               "the job's process (for SLURM: sbatch, scheduling, srun, submitit unpickling the "
-              "launcher and composing the config) and the launcher's polling.",
+              "launcher and composing the config) and the launcher's polling. The jobs' own "
+              "time is measured inside each job; the same jobs can take longer under one "
+              "launcher when other users load the machine more during its runs (see the load "
+              "average), so compare the overhead column with that in mind.",
               f"Metrics identical between the launchers (timings aside): "
               f"{'yes' if meta['same_metrics'] else 'NO'}.", ""]
     return "\n".join(lines)

@@ -213,8 +213,8 @@ def test_slurm_time_limit_is_recorded_as_timeout(toy_plugin, tmp_path):
         assert rec["status"] == "failed" and rec["failure_kind"] == "timeout", rec["error"]
         assert "SLURM's time limit of 00:01:00" in rec["error"] and signame in rec["error"]
         # USR2 comes signal_delay_s (30 s) before the limit or up to a minute earlier; SIGTERM
-        # at the limit (60 s); either way long before the job's own 300 s
-        assert rec["timings"]["total_s"] < 90
+        # at the limit (60 s; slurmctld checks limits every 30 s); long before the 300 s sleep
+        assert rec["timings"]["total_s"] < 150
         assert pd.read_csv(tmp_path / tag / "runs.csv").failure_kind.tolist() == ["timeout"]
 
 
