@@ -72,6 +72,15 @@ def _sweep_key(command: str) -> str:
     return " ".join(overlays) or command
 
 
+def _this_process() -> dict:
+    """Who writes the report: the sweep's own process (under SLURM: the submitting one)."""
+    import os
+    import socket
+
+    return {"host": socket.gethostname(), "pid": os.getpid(),
+            "slurm_job_id": os.environ.get("SLURM_JOB_ID")}
+
+
 class SweepReport(Callback):
     """Checks every job first, then writes ``.lfdbench_sweep.json`` at the start and the
     tables and a summary at the end of a sweep."""
@@ -90,6 +99,10 @@ class SweepReport(Callback):
         from .validate import Abort, check_sweep
 
         reset_sweep_exit_code()
+        if "submitit_launcher.SlurmLauncher" in str(config.hydra.launcher.get("_target_")):
+            from .slurm import use_state_watcher
+
+            use_state_watcher()  # job states from scontrol where sacct has no accounting
         try:
             n_jobs = check_sweep(config)  # InvalidJobsError (exit 2) before any folder is made
         except LfdBenchError as exc:
@@ -135,7 +148,8 @@ class SweepReport(Callback):
             try:
                 launcher = config.hydra.get("launcher") or {}
                 mine = dict(finished=now_iso(), wall_s=round(time.time() - started, 1),
-                            workers=launcher.get("n_jobs"), machine=machine_summary())
+                            workers=launcher.get("n_jobs") or launcher.get("array_parallelism"),
+                            machine=machine_summary(), report_by=_this_process())
                 with _manifest_lock(sweep_dir):
                     made = json.loads(manifest.read_text())
                     _record_wall_time(made, getattr(self, "_run_id", None), mine)

@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import registry
+from . import registry, slurm
 from .errors import (ConfigError, ContractError, FitFailed, InvalidDemonstrationError,
                      LfdBenchError, OutputError)
 from .integrate import IntegratorSettings
@@ -246,8 +246,9 @@ def _reusable(spec: JobSpec, job_cfg: dict, job_dir: Path) -> dict | None:
     existing = finished_record(job_dir)
     if existing is None or job_cfg.get("force", False):
         return None
-    if existing.get("failure_kind") == "OutputError":
-        return None  # recorded before output failures stopped being job failures: redo it
+    if existing.get("failure_kind") in ("OutputError", "cancelled"):
+        # an old-style output failure, or a job SLURM cancelled: neither is the job's result
+        return None
     rerun_failed = job_cfg.get("retry_failed", False) and existing["status"] == "failed"
     same_job = existing.get("job_hash") == spec.hash and \
         (existing.get("task") or {}).get("id") == spec.task_id
@@ -274,19 +275,27 @@ def _run_locked(spec: JobSpec, job_cfg: dict, job_dir: Path, on_stage) -> dict:
     # fork: on_stage reaches the child as it is (it reports through a file, see lfdbench.progress)
     proc = ctx.Process(target=_child, args=(spec, str(job_dir), os.getpid(), writer, on_stage),
                        daemon=False)
-    proc.start()
-    writer.close()
     try:
-        proc.join(timeout)
-        timed_out = proc.is_alive()
-        if timed_out:
-            _kill_group(proc.pid)
-            proc.join(5)
-    finally:
-        # whatever the job started goes with it (also when this process is interrupted)
-        _kill_group(proc.pid)
-        if proc.is_alive():
-            proc.join(5)
+        with slurm.stop_signals():  # SLURM's SIGTERM / time-limit signal (no-op elsewhere)
+            proc.start()
+            writer.close()
+            try:
+                proc.join(timeout)
+                timed_out = proc.is_alive()
+                if timed_out:
+                    _kill_group(proc.pid)
+                    proc.join(5)
+            finally:
+                # whatever the job started goes with it (also when this process is interrupted)
+                _kill_group(proc.pid)
+                if proc.is_alive():
+                    proc.join(5)
+    except slurm.Stopped as stop:
+        reader.close()
+        if stop.kind == "preempted":  # unfinished: submitit requeues it
+            slurm.hand_back(stop)
+        return finished_record(job_dir) or _write_failure(spec, job_dir, stop.kind,
+                                                          stop.message, started)
     try:  # the child's OutputError message, if it sent one (EOF otherwise)
         message = reader.recv() if reader.poll() else None
     except (EOFError, OSError):
@@ -314,6 +323,7 @@ def _child(spec: JobSpec, job_dir: str, parent_pid: int, conn, on_stage=None):
     except OSError:
         pass
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+    slurm.child_ignores_stop_signals()
     _die_with_parent(parent_pid)
     try:
         execute_job(spec, Path(job_dir), on_stage=on_stage)
@@ -346,8 +356,10 @@ def _die_with_parent(parent_pid: int):
         os._exit(1)
 
 
-def _kill_group(pgid: int):
+def _kill_group(pgid: int | None):
     """SIGKILL every process in the job's process group (its leader is the job process)."""
+    if pgid is None:  # never started
+        return
     try:
         os.killpg(pgid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
@@ -396,6 +408,7 @@ def _base_record(spec: JobSpec) -> dict:
         "metric_notes": {},
         "timings": {},
         "environment": environment_info(),
+        "execution": slurm.execution_info(),  # launcher, SLURM job and node (not in the hash)
         "started": now_iso(),
     }
 
