@@ -1,4 +1,5 @@
-"""Hydra callbacks: the sweep manifest (for "k of N" progress) and the end-of-sweep report."""
+"""Hydra callbacks: every job checked before any starts, the sweep manifest (for "k of N"
+progress), the live progress display, and the end-of-sweep report and summary."""
 
 from __future__ import annotations
 
@@ -71,19 +72,46 @@ def _sweep_key(command: str) -> str:
     return " ".join(overlays) or command
 
 
+def _this_process() -> dict:
+    """Who writes the report: the sweep's own process (under SLURM: the submitting one)."""
+    import os
+    import socket
+
+    return {"host": socket.gethostname(), "pid": os.getpid(),
+            "slurm_job_id": os.environ.get("SLURM_JOB_ID")}
+
+
 class SweepReport(Callback):
-    """Writes ``.lfdbench_sweep.json`` at the start and the tables at the end of a sweep."""
+    """Checks every job first, then writes ``.lfdbench_sweep.json`` at the start and the
+    tables and a summary at the end of a sweep."""
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        from .app import _job_cfg_from_root
+        from .validate import Abort, check_jobs
+
+        try:
+            check_jobs([_job_cfg_from_root(config)])  # before Hydra makes the run's folder
+        except LfdBenchError as exc:
+            raise Abort(exc) from None
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        from . import progress
+        from .validate import Abort, check_sweep
+
         reset_sweep_exit_code()
+        if "submitit_launcher.SlurmLauncher" in str(config.hydra.launcher.get("_target_")):
+            from .slurm import use_state_watcher
+
+            use_state_watcher()  # job states from scontrol where sacct has no accounting
+        try:
+            n_jobs = check_sweep(config)  # InvalidJobsError (exit 2) before any folder is made
+        except LfdBenchError as exc:
+            raise Abort(exc) from None
         try:
             sweep_dir = Path(config.hydra.sweep.dir)
         except Exception:  # a bad name or setting: the sweeper reports it, once, next
             return
-        try:
-            (sweep_dir / ".lfdbench_progress").unlink(missing_ok=True)
-        except OSError:  # an unusable folder is reported once, by the sweeper, next
-            pass
+        progress.reset(sweep_dir)
         self._started = time.time()
         self._run_id = f"{os.getpid()}@{self._started:.6f}"
         command = "lfdbench " + " ".join(sys.argv[1:])
@@ -98,13 +126,19 @@ class SweepReport(Callback):
                 except (OSError, ValueError, AttributeError, TypeError):
                     earlier = []
                 atomic_write_json(sweep_dir / MANIFEST,
-                                  {"n_jobs": count_sweep_jobs(config), "command": command,
+                                  {"n_jobs": n_jobs, "command": command,
                                    "started": now_iso(), "run_id": self._run_id,
                                    "earlier": earlier})
         except OutputError:  # the sweeper's own folder creation reports it, once, next
             pass
+        launcher = config.hydra.get("launcher") or {}
+        live = bool(config.get("progress", True)) and sys.stderr.isatty()
+        progress.current = progress.SweepMonitor(
+            sweep_dir, n_jobs, name=sweep_dir.name, workers=launcher.get("n_jobs") or 1,
+            live=live).start()
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        from . import progress
         from .report import write_report
 
         sweep_dir = Path(config.hydra.sweep.dir)
@@ -114,30 +148,45 @@ class SweepReport(Callback):
             try:
                 launcher = config.hydra.get("launcher") or {}
                 mine = dict(finished=now_iso(), wall_s=round(time.time() - started, 1),
-                            workers=launcher.get("n_jobs"), machine=machine_summary())
+                            workers=launcher.get("n_jobs") or launcher.get("array_parallelism"),
+                            machine=machine_summary(), report_by=_this_process())
                 with _manifest_lock(sweep_dir):
                     made = json.loads(manifest.read_text())
                     _record_wall_time(made, getattr(self, "_run_id", None), mine)
                     atomic_write_json(manifest, made)
             except (OSError, ValueError, OutputError, AttributeError, TypeError) as exc:
                 print(f"lfdbench: could not record the sweep's wall time: {exc}", file=sys.stderr)
-        if started is not None:
-            unrecorded = unrecorded_jobs(sweep_dir, started)
-            if unrecorded:
-                _fail_sweep(OutputError.exit_code,
-                            f"{len(unrecorded)} job(s) of this sweep have no record because their "
-                            f"outputs could not be written ({', '.join(unrecorded[:3])}"
-                            + (", ..." if len(unrecorded) > 3 else "") + "); free space or fix "
-                            "the folder and run the same command again to redo exactly those")
+        monitor, progress.current = progress.current, None
+        if monitor is not None:
+            monitor.stop()
+        try:
+            (sweep_dir / progress.STATUS_DIR).rmdir()  # empty once every job has finished
+        except OSError:
+            pass
+        unrecorded = unrecorded_jobs(sweep_dir, started) if started is not None else []
+        if unrecorded:
+            _fail_sweep(OutputError.exit_code,
+                        f"{len(unrecorded)} job(s) of this sweep have no record because their "
+                        f"outputs could not be written ({', '.join(unrecorded[:3])}"
+                        + (", ..." if len(unrecorded) > 3 else "") + "); free space or fix "
+                        "the folder and run the same command again to redo exactly those")
         try:
             written = write_report(sweep_dir)
+        except LfdBenchError as exc:
+            if unrecorded:  # no records to report: the output error above is the sweep's exit
+                print(f"lfdbench: no tables: {exc}", file=sys.stderr)
+                return
+            _fail_sweep(exc.exit_code, f"the end-of-sweep report failed ({exc}); the tables "
+                        f"under {sweep_dir} are not up to date")
+            return
         except Exception as exc:  # Hydra would reduce it to a warning and exit 0
-            _fail_sweep(exc.exit_code if isinstance(exc, LfdBenchError) else 1,
-                        f"the end-of-sweep report failed ({type(exc).__name__}: {exc}); the "
+            _fail_sweep(1, f"the end-of-sweep report failed ({type(exc).__name__}: {exc}); the "
                         f"tables under {sweep_dir} are not up to date")
             return
         for path in written:
             print(f"wrote {path}")
+        if monitor is not None:
+            print(monitor.summary(sweep_dir if written else None), flush=True)
 
 
 def _manifest_lock(sweep_dir: Path):
