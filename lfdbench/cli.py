@@ -74,9 +74,13 @@ def _run_hydra(argv: list[str]) -> int:
     except SystemExit as exc:
         return int(exc.code or 0) if not isinstance(exc.code, str) else 1
     except InvalidJobsError as exc:
+        n = f"any of the {exc.n_jobs} jobs" if exc.n_jobs > 1 else "the job"
+        if len(exc.problems) == 1:  # one problem, one line
+            print(f"lfdbench: error: {exc.problems[0]} (nothing was run or written: checked "
+                  f"before starting {n})", file=sys.stderr)
+            return exc.exit_code
         for line in exc.problems:
             print(f"lfdbench: error: {line}", file=sys.stderr)
-        n = f"any of the {exc.n_jobs} jobs" if exc.n_jobs > 1 else "the job"
         print(f"lfdbench: nothing was run or written; fix the above and run again "
               f"(checked before starting {n})", file=sys.stderr)
         return exc.exit_code

@@ -125,9 +125,22 @@ def test_the_small_parser_reads_what_bibtexparser_reads():
         parse_bibtex("@misc{k, note = {open")
 
 
-def test_cite_falls_back_to_installed_plugins_for_old_records(capsys):
-    """results/paper_table1 (read only) was recorded before plugins declared references."""
-    folder = REPO / "results" / "paper_table1"
+def test_cite_falls_back_to_installed_plugins_for_old_records(capsys, tmp_path):
+    """Records made before plugins declared references: results/paper_table1's records with
+    their citation fields taken out (copies in a temporary folder)."""
+    import json
+    import shutil
+
+    folder = tmp_path / "paper_table1"
+    for src in sorted((REPO / "results" / "paper_table1").glob("*/run.json")):
+        rec = json.loads(src.read_text())
+        rec["method"].pop("citations", None)
+        for key in ("citations", "data_licence"):
+            rec["task"].pop(key, None)
+        rec.pop("upgraded", None)
+        (folder / src.parent.name).mkdir(parents=True)
+        (folder / src.parent.name / "run.json").write_text(json.dumps(rec))
+    shutil.copy(REPO / "results" / "paper_table1" / "explanations.yaml", folder)
     records, _ = collect_records(folder)
     assert records and all("citations" not in r["method"] for r in records)
     assert main(["cite", str(folder)]) == 0

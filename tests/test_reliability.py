@@ -372,13 +372,16 @@ def test_a_damaged_artefact_makes_the_job_unfinished(tiny, tmp_path, damage):
 
 
 def test_committed_records_without_an_artefact_list_stay_complete():
-    """Backwards compatibility: records from before artefact lists are read as complete."""
+    """Backwards compatibility: records from before artefact lists are read as complete, and
+    the committed records that list their artefacts match them."""
     paths = sorted((REPO / "results").glob("*/*/run.json"))
     if not paths:
         pytest.skip("no committed results")
+    old = [p for p in paths if "artefacts" not in read_run_record(p)]
+    assert old, "no committed record from before artefact lists left to check"
     for path in paths:
         rec = read_run_record(path)
-        assert "artefacts" not in rec and records.check_artefacts(path.parent, rec) is None
+        assert records.check_artefacts(path.parent, rec) is None, path
 
 
 def test_a_metric_no_table_can_show_is_recorded_as_a_contract_failure(tiny, tmp_path):

@@ -1,5 +1,6 @@
 """The committed result pages are exactly what `lfdbench report` makes from the stored records."""
 
+import os
 from pathlib import Path
 
 import pytest
@@ -20,10 +21,11 @@ def test_report_regenerates_the_committed_tables(folder: Path, tmp_path):
         if new.suffix == ".png":  # figures are not byte-stable across matplotlib builds
             continue
         committed = folder / new.name
-        if new.suffix == ".html" and not committed.is_file():
-            continue  # index.html is new (issue #12): compared once the lead has committed it
         assert committed.is_file(), f"{committed} is not committed; run lfdbench report {folder}"
-        assert new.read_text() == committed.read_text(), (
+        text = new.read_text()
+        if new.suffix == ".html":  # its links to the runs are relative to where it was written
+            text = text.replace(os.path.relpath(folder, tmp_path) + "/", "")
+        assert text == committed.read_text(), (
             f"{committed.relative_to(REPO)} differs from what the report makes; "
             f"run `lfdbench report {folder.relative_to(REPO)}`")
 

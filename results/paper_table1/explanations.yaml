@@ -15,14 +15,18 @@ _notes: >-
   or stalled; under protocol 1.1 such a rollout keeps every sample it integrated inside the bound
   (protocol_1.1_changes.md lists every number that moved from the protocol 1.0 records).
 
-"*/TrainingTime": >-
-  Wall-clock fit time on the machine named in each run.json (environment) with our implementation;
-  the paper's hardware and implementations are not stated, so times are comparable only in
-  order of magnitude. Medians over repeated fits are in results/benchmarks/.
-"*/IntegrationSpeed": >-
-  Wall-clock seconds of one reproduction rollout with our harness integrator (scipy RK45,
-  rtol 1e-6, atol 1e-6, vectorised field calls), not the paper's (unstated) implementation;
-  comparable only in order of magnitude.
+"*/TrainingTime":
+  always: true
+  text: >-
+    Wall-clock fit time on {machine} with our implementation; the paper's hardware and
+    implementations are not stated, so times are comparable only in order of magnitude.
+    Medians over repeated fits are in results/benchmarks/.
+"*/IntegrationSpeed":
+  always: true
+  text: >-
+    Wall-clock seconds of one reproduction rollout on {machine} with our harness integrator
+    (scipy RK45, rtol 1e-6, atol 1e-6, vectorised field calls), not the paper's (unstated)
+    implementation; comparable only in order of magnitude.
 
 "DMP/TrainingTrajectoryError": &dmp_repro >-
   Our DMP follows the paper's equations exactly (Ijspeert et al. 2013 with the (g - y0) scaling,
