@@ -65,6 +65,21 @@ def test_integrator_frozen_beyond_the_bound_inside_the_ball_is_diverged():
 
 
 # -- the explicit solver's budget: 2000 evaluations per window ---------------------------------
+def test_a_goal_ball_beyond_the_bound_is_never_reached():
+    """x' = (1, 0) from the origin: x(t) = (t, 0) (exact for any Runge-Kutta step, so RK45
+    takes long steps). It leaves the bound |x| <= 5 at t = 5 and would enter the ball of
+    radius 1 around (10, 0) at t = 9, within the same accepted step (one window, so nothing
+    cuts the step): it must stop diverged at the last sample inside the bound, never count
+    the goal."""
+    t = np.arange(21.0)
+    (tr,) = integrate_field(lambda X: np.tile([1.0, 0.0], (len(X), 1)), np.zeros((1, 2)), t,
+                            goal=np.array([10.0, 0.0]), goal_radius=1.0, bound=5.0,
+                            settings=IntegratorSettings(windows=1))
+    assert tr.status == "diverged" and tr.t_goal is None and not tr.reached_goal
+    assert tr.t[-1] == 5.0 and np.allclose(tr.x[-1], [5.0, 0.0])
+    assert np.all(np.linalg.norm(tr.x, axis=1) <= 5.0)
+
+
 def _stiff(lam):
     """x' = -lam (x - c): stiff relaxation to c = (1, 0); RK45 is stability-limited, so its
     evaluations per window grow like lam * window length, while BDF needs a few dozen."""

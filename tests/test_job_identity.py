@@ -28,6 +28,8 @@ def composed(method: str, task: str) -> dict:
     """The job config a run gets: Hydra composition of conf/ (hydra node dropped, resolved)."""
     from hydra import compose, initialize_config_dir
 
+    import lfdbench.app  # noqa: F401  (registers the config's resolvers: lfd_job_id, ...)
+
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
         cfg = compose(config_name="config", overrides=[f"method={method}", f"task={task}"])
     return OmegaConf.to_container(cfg, resolve=True)
