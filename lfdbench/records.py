@@ -242,11 +242,14 @@ def artefact_entry(path) -> dict:
     return {"size": path.stat().st_size, "sha256": sha256_file(path)}
 
 
-def check_artefacts(job_dir, rec: dict) -> str | None:
+def check_artefacts(job_dir, rec: dict, *, missing_ok: bool = False) -> str | None:
     """What is wrong with the files ``rec`` lists (None: all present and unchanged).
 
-    A record without ``artefacts`` (written before they were listed, e.g. the
-    committed results) has nothing to check and is complete.
+    A record without ``artefacts`` (written before they were listed) has nothing to
+    check and is complete. ``missing_ok``: a listed file that is absent is no fault,
+    only one that is there and differs (the report's view: published folders keep
+    run.json and figures, not the bulky models and rollouts; a rerun still redoes a
+    job whose files are gone).
     """
     listed = rec.get("artefacts")
     if listed is None:
@@ -257,6 +260,8 @@ def check_artefacts(job_dir, rec: dict) -> str | None:
         try:
             size = path.stat().st_size
         except FileNotFoundError:
+            if missing_ok:
+                continue
             return f"{name} is missing"
         except OSError as exc:
             return f"{name} cannot be read ({exc.strerror})"

@@ -40,7 +40,8 @@ def collect_records(folder) -> tuple[list[dict], list[str]]:
         except CorruptRecordError as exc:
             problems.append(str(exc))
             continue
-        unfinished = check_artefacts(path.parent, rec)  # a listed file missing or changed
+        # a listed file that is there but changed; absent ones (not published) are no fault
+        unfinished = check_artefacts(path.parent, rec, missing_ok=True)
         if unfinished:
             problems.append(f"{path}: unfinished job ({unfinished}); a rerun redoes it")
             continue

@@ -365,7 +365,10 @@ def test_a_damaged_artefact_makes_the_job_unfinished(tiny, tmp_path, damage):
             target.write_bytes(b"x" * rec["artefacts"]["rollouts.npz"]["size"])
         assert runner.finished_record(sweep / "job") is None
         recs, problems = collect_records(sweep)
-        assert not recs and "rollouts.npz" in problems[0]
+        if damage == "deleted":  # the report's view: not published, the record still holds
+            assert [r["job_id"] for r in recs] == [rec["job_id"]] and not problems
+        else:
+            assert not recs and "rollouts.npz" in problems[0]
         redone = runner.run_job(tiny(), sweep / "job")
         assert not redone.get("_reused") and redone["status"] == "ok"
         assert records.check_artefacts(sweep / "job", redone) is None
@@ -379,9 +382,9 @@ def test_committed_records_without_an_artefact_list_stay_complete():
         pytest.skip("no committed results")
     old = [p for p in paths if "artefacts" not in read_run_record(p)]
     assert old, "no committed record from before artefact lists left to check"
-    for path in paths:
+    for path in paths:  # models and rollouts are not committed (.gitignore): absent is fine
         rec = read_run_record(path)
-        assert records.check_artefacts(path.parent, rec) is None, path
+        assert records.check_artefacts(path.parent, rec, missing_ok=True) is None, path
 
 
 def test_a_metric_no_table_can_show_is_recorded_as_a_contract_failure(tiny, tmp_path):
