@@ -4,14 +4,11 @@ progress), the live progress display, and the end-of-sweep report and summary.""
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time
 from pathlib import Path
 
-from hydra.core.override_parser.overrides_parser import OverridesParser
-from hydra.core.override_parser.types import Glob
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
@@ -38,32 +35,6 @@ def _fail_sweep(code: int, message: str):
     print(f"lfdbench: error: {message}", file=sys.stderr, flush=True)
     if _SWEEP_EXIT["code"] in (0, 1) or code == OutputError.exit_code:
         _SWEEP_EXIT["code"] = code
-
-
-def count_sweep_jobs(config: DictConfig) -> int | None:
-    """Number of jobs the basic sweeper will launch (cartesian product of the sweeps)."""
-    try:
-        # the experiment's sweeper params first: a command-line override of the same key wins
-        params = config.hydra.sweeper.get("params") or {}
-        overrides = [f"{k}={v}" for k, v in params.items()]
-        overrides += list(config.hydra.overrides.task)
-        parsed = OverridesParser.create().parse_overrides(overrides)
-        sizes = {}
-        for ov in parsed:
-            if ov.is_sweep_override():
-                if isinstance(ov.value(), Glob):
-                    from hydra.core.global_hydra import GlobalHydra
-
-                    loader = GlobalHydra.instance().config_loader()
-                    options = loader.get_group_options(ov.get_key_element())
-                    sizes[ov.get_key_element()] = len(ov.value().filter(options))
-                else:
-                    sizes[ov.get_key_element()] = len(list(ov.sweep_string_iterator()))
-            else:
-                sizes.setdefault(ov.get_key_element(), 1)
-        return int(math.prod(sizes.values())) if sizes else 1
-    except Exception:  # progress then shows "[k]" without a total
-        return None
 
 
 def _sweep_key(command: str) -> str:

@@ -64,15 +64,14 @@ def _with_defaults(kind: str, node) -> dict:
     Configs generated from the signature already hold them all; a partial dict
     from the Python API gets the same identity (and folder) as the full one.
     """
+    from .configs import config_node
+
     node = dict(node or {})
     try:
-        cls = registry.get_class(kind, node.get("name"))
+        full = config_node(kind, registry.get_class(kind, node.get("name")))
     except (LfdBenchError, TypeError):
-        return node  # an unknown plugin: its failure is recorded by the job
-    from .configs import yaml_value
-
-    return {"name": node["name"], **{k: yaml_value(v, kind) for k, v in cls.default_params().items()
-                                     if k not in node}, **{k: v for k, v in node.items() if k != "name"}}
+        return node  # an unknown or broken plugin: its failure is recorded by the job
+    return {**full, **node}
 
 
 @dataclass(frozen=True)
