@@ -24,6 +24,18 @@ from .slurm import LAUNCHER_ENV
 
 register_plugin_configs()  # method/<name> and task/<name>, from the plugins' constructors
 
+
+def _register_launchers():
+    """Hydra finds launchers by walking the ``hydra_plugins`` namespace, which misses the part
+    of it an editable install provides; lfdbench's own are registered by name instead."""
+    from hydra.core.plugins import Plugins
+    from hydra_plugins.lfdbench_launcher.slurm_launcher import SlurmLauncher
+
+    Plugins.instance().register(SlurmLauncher)
+
+
+_register_launchers()
+
 EXCLUDED_FROM_JOB = ("hydra",)
 
 

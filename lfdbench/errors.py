@@ -65,3 +65,10 @@ class OutputError(LfdBenchError, OSError):
     """An output folder cannot be written (permissions, full disk, ...)."""
 
     exit_code = 6
+
+
+class UnfinishedJobsError(LfdBenchError):
+    """Jobs of a sweep ended without a result and left no record (under SLURM: cancelled while
+    pending, killed for memory, a node failure); a rerun of the same command redoes them."""
+
+    exit_code = 7

@@ -12,7 +12,7 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from .errors import LfdBenchError, OutputError
+from .errors import LfdBenchError, OutputError, UnfinishedJobsError
 from .records import atomic_write_json, job_lock, machine_summary, now_iso
 
 #: the sweep's manifest in its folder: command, job count, start, and at the end its wall time
@@ -22,8 +22,22 @@ MANIFEST = ".lfdbench_sweep.json"
 _SWEEP_EXIT = {"code": 0}
 
 
+#: jobs a launcher saw end without a result, so without a record: (job id, why)
+_UNFINISHED: list[tuple[str, str]] = []
+
+
 def reset_sweep_exit_code():
     _SWEEP_EXIT["code"] = 0
+    _UNFINISHED.clear()
+
+
+def note_unfinished(job_id: str, reason: str):
+    """Told by a launcher (lfdbench's SLURM launcher): job ``job_id`` ended without a result.
+
+    The sweep goes on; at its end the report is written from the records there are and the
+    command exits with :class:`~lfdbench.errors.UnfinishedJobsError`'s code.
+    """
+    _UNFINISHED.append((job_id, reason))
 
 
 def sweep_exit_code() -> int:
@@ -70,7 +84,7 @@ class SweepReport(Callback):
         from .validate import Abort, check_sweep
 
         reset_sweep_exit_code()
-        if "submitit_launcher.SlurmLauncher" in str(config.hydra.launcher.get("_target_")):
+        if str(config.hydra.launcher.get("_target_")).endswith(".SlurmLauncher"):
             from .slurm import use_state_watcher
 
             use_state_watcher()  # job states from scontrol where sacct has no accounting
@@ -141,6 +155,12 @@ class SweepReport(Callback):
                         f"outputs could not be written ({', '.join(unrecorded[:3])}"
                         + (", ..." if len(unrecorded) > 3 else "") + "); free space or fix "
                         "the folder and run the same command again to redo exactly those")
+        if _UNFINISHED:
+            shown = "; ".join(f"{job}: {why}" for job, why in _UNFINISHED[:3])
+            _fail_sweep(UnfinishedJobsError.exit_code,
+                        f"{len(_UNFINISHED)} job(s) of this sweep ended without a result and "
+                        f"have no record ({shown}" + ("; ..." if len(_UNFINISHED) > 3 else "")
+                        + "); run the same command again to redo exactly those")
         try:
             written = write_report(sweep_dir)
         except LfdBenchError as exc:

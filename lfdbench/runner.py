@@ -257,6 +257,15 @@ def _reusable(spec: JobSpec, job_cfg: dict, job_dir: Path) -> dict | None:
     return None
 
 
+def reusable_record(job_cfg: dict, job_dir: Path) -> dict | None:
+    """The record a run of ``job_cfg`` in ``job_dir`` would reuse (no fit, no rollout), else None.
+
+    What a launcher asks before it sends a job elsewhere (a SLURM array): the answer is the
+    one :func:`run_job` gives when it starts, with ``force`` and ``retry_failed`` applied.
+    """
+    return _reusable(JobSpec.from_config(job_cfg), job_cfg, Path(job_dir))
+
+
 def _say_waiting(spec: JobSpec, pid: int | None):
     who = f" (pid {pid})" if pid else ""
     print(f"lfdbench: job {spec.id} is being run by another lfdbench process{who}; "

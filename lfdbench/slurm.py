@@ -183,13 +183,33 @@ def _watcher_class():
                 except (OSError, subprocess.SubprocessError):
                     continue
                 lines += [_sacct_line(line) for line in out.splitlines() if "JobId=" in line]
-            self._info_dict.update(self.read_info("\n".join(lines)))
+            info = self.read_info("\n".join(lines))
+            for job_id in self._registered - self._finished - info.keys():
+                if _unknown_to_slurm(job_id):
+                    info[job_id] = {"JobID": job_id, "State": NOT_FOUND, "NodeList": ""}
+            self._info_dict.update(info)
             self._last_status_check = time.time()
             for job_id in self._registered - self._finished:
                 if self.is_done(job_id, mode="cache"):
                     self._finished.add(job_id)
 
     return StateWatcher
+
+
+#: the state given to a job ``scontrol`` no longer knows: an array task cancelled while
+#: pending leaves no record at all (its array's pending range just shrinks), and a finished
+#: job is forgotten MinJobAge seconds after its end. Either way it is done: submitit then
+#: finds its result, or reports it ended without one.
+NOT_FOUND = "NOT_FOUND"
+
+
+def _unknown_to_slurm(job_id: str) -> bool:
+    try:
+        out = subprocess.run(["scontrol", "show", "job", "-o", job_id], capture_output=True,
+                             text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return False  # no answer is not an answer: ask again at the next poll
+    return out.returncode != 0 and "not found" in (out.stderr + out.stdout).lower()
 
 
 def _sacct_line(line: str) -> str:

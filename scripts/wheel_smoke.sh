@@ -32,6 +32,13 @@ for mod in (lfdbench, lfdbench.methods, lfdbench.tasks, lfdbench.conf):
     where = list(getattr(mod, "__path__", [mod.__file__]))[0]
     assert where.startswith(work), f"{mod.__name__} imported from {where}, not from the wheel"
 assert resources.files("lfdbench.conf").joinpath("config.yaml").is_file()
+# lfdbench's SLURM launcher, found by Hydra's own plugin scan (before lfdbench.app registers it)
+from hydra.core.plugins import Plugins
+from hydra.plugins.launcher import Launcher
+found = {f"{c.__module__}.{c.__name__}": c for c in Plugins.instance().discover(Launcher)}
+ours = found.get("hydra_plugins.lfdbench_launcher.slurm_launcher.SlurmLauncher")
+assert ours is not None, f"Hydra does not find lfdbench's SLURM launcher: {sorted(found)}"
+assert sys.modules[ours.__module__].__file__.startswith(work), "launcher not from the wheel"
 print("wheel imports from", list(lfdbench.__path__)[0])
 PY
 "$work/venv/bin/lfdbench" list

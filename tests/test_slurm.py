@@ -241,7 +241,50 @@ def test_killed_sweep_process_leaves_its_jobs_running_and_a_rerun_reuses_them(to
     final = _records(sweep)
     # no fit done twice: every record is the one the first sweep's jobs wrote
     assert {k: r["started"] for k, r in final.items()} == {k: r["started"] for k, r in done.items()}
-    (rerun_id,) = _array_ids(sweep) - {array_id}
-    logs = "".join(p.read_text() for p in (sweep / ".submitit").glob(f"{rerun_id}_*/*_log.out"))
-    assert logs.count(", reused") == 6
+    # and nothing submitted again: the launcher reuses the records without asking SLURM
+    assert _array_ids(sweep) == {array_id}
+    assert "0 job(s) submitted to SLURM, 6 reused from their records" in out.stdout
+    assert out.stdout.count(", reused") == 6
     assert len(pd.read_csv(sweep / "runs.csv")) == 6
+
+
+# -- 5. a job cancelled before it starts: no result, the sweep goes on ---------------------
+def test_job_cancelled_while_pending_leaves_no_record_and_only_it_is_resubmitted(toy_plugin,
+                                                                                 tmp_path):
+    # one array task at a time: task 0 sleeps 8 s, so tasks 1 and 2 wait in the queue
+    args = ["-m", SLURM, "method=toy_faulty", "method.mode=hang", "method.hang_s=8,0,0.1",
+            "hydra.launcher.array_parallelism=1", *FAST, f"output_root={tmp_path}",
+            "name=pending"]
+    sweep = tmp_path / "pending"
+    proc = _start(args, tmp_path, "a")
+    _wait_for(lambda: _task_running(sweep, 0), "array task 0 to start")
+    (array_id,) = _array_ids(sweep) or [None]
+    pending = [line.split()[0] for line in _in_queue(array_id) if line.endswith("PENDING")]
+    victim = f"{array_id}_2"
+    assert victim in pending or f"{array_id}_[1-2%1]" in pending, _in_queue(array_id)
+    subprocess.run(["scancel", victim], check=True)
+    code = proc.wait(timeout=300)
+    err = (tmp_path / "a.err").read_text()
+    assert code == 7, err[-3000:]  # UnfinishedJobsError: the sweep ran to its end, then said so
+    assert "Traceback" not in err and "UncompletedJobError" not in err
+    assert "1 job(s) of this sweep ended without a result and have no record" in err
+    assert f"SLURM job {victim} ended" in err and "without a result" in err
+    recs = {r["method"]["params"]["hang_s"]: r for r in _records(sweep).values()}
+    assert sorted(recs) == [0.0, 8.0] and all(r["status"] == "ok" for r in recs.values())
+    assert len(pd.read_csv(sweep / "runs.csv")) == 2  # the report of what there is, written
+
+    def submitted_folders():
+        return {p.name for p in (sweep / ".submitit").iterdir() if p.is_dir()}
+
+    submitted = submitted_folders()
+    out = run_cli(args, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "1 job(s) submitted to SLURM, 2 reused from their records" in out.stdout
+    # one SLURM job (submitit sends a batch of one as a plain job, not an array)
+    (new_job,) = submitted_folders() - submitted
+    assert new_job.isdigit()
+    again = {r["method"]["params"]["hang_s"]: r for r in _records(sweep).values()}
+    assert sorted(again) == [0.0, 0.1, 8.0] and all(r["status"] == "ok" for r in again.values())
+    for kept in (0.0, 8.0):
+        assert again[kept]["started"] == recs[kept]["started"]
+    assert again[0.1]["execution"]["slurm"]["job_id"] == new_job

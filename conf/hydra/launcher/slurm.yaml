@@ -22,6 +22,9 @@
 # sacct without slurmdbd: lfdbench then reads job states from scontrol (lfdbench/slurm.py).
 defaults:
   - submitit_slurm
+# hydra-submitit-launcher's launcher, submitting only the jobs without a reusable record and
+# going on past a job that ends without a result (hydra_plugins/lfdbench_launcher)
+_target_: hydra_plugins.lfdbench_launcher.slurm_launcher.SlurmLauncher
 partition: null
 account: null
 timeout_min: 60
