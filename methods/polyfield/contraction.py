@@ -32,16 +32,28 @@ def contraction_maps(basis: MonomialBasis, paths: Sequence[PiecewisePolynomialPa
     maps : ndarray, shape (n_pieces_total, len(nodes) * n (n + 1) / 2, n_terms * n)
     offset : ndarray, shape (n_pieces_total, len(nodes) * n (n + 1) / 2)
     """
+    x = np.concatenate([path.local(nodes)[0] for path in paths])  # (P, n_nodes, n)
+    return contraction_maps_at(basis, x, metric, tau)
+
+
+def contraction_maps_at(basis: MonomialBasis, x: np.ndarray, metric: np.ndarray, tau: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """``vech(-sym(M J_f(x)) - tau M)`` at points ``x`` (P, N, n) as a map of ``C.ravel()``.
+
+    Returns
+    -------
+    maps : ndarray, shape (P, N * n (n + 1) / 2, n_terms * n)
+    offset : ndarray, shape (P, N * n (n + 1) / 2)
+    """
     n = basis.n_dims
     a, b = sos.vech_pairs(n)
-    x = np.concatenate([path.local(nodes)[0] for path in paths])  # (P, n_nodes, n)
-    n_pieces = x.shape[0]
-    dz = basis.jacobian(x.reshape(-1, n)).reshape(n_pieces, len(nodes), basis.n_terms, n)
+    n_pieces, n_points = x.shape[:2]
+    dz = basis.jacobian(x.reshape(-1, n)).reshape(n_pieces, n_points, basis.n_terms, n)
     # coefficient of C[k, c] in (M J)_ab is M[a, c] dz[k, b]
     MJ = np.einsum("ac,pukb->puabkc", metric, dz)
-    lin = -0.5 * (MJ + MJ.transpose(0, 1, 3, 2, 4, 5))[:, :, a, b]  # (P, nodes, vech, k, c)
-    maps = lin.reshape(n_pieces, len(nodes) * len(a), basis.n_terms * n)
-    offset = np.tile(-tau * metric[a, b], (n_pieces, len(nodes)))
+    lin = -0.5 * (MJ + MJ.transpose(0, 1, 3, 2, 4, 5))[:, :, a, b]  # (P, N, vech, k, c)
+    maps = lin.reshape(n_pieces, n_points * len(a), basis.n_terms * n)
+    offset = np.tile(-tau * metric[a, b], (n_pieces, n_points))
     return maps, offset
 
 

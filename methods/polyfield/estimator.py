@@ -23,11 +23,12 @@ import numpy as np
 from lfdbench import (Boolean, Check, ConfigError, Demonstration, FitFailed, Interval, Mapping,
                       Method, Options, String, validate_demos)
 
-from . import sos
+from . import sos, tube
 from .basis import MonomialBasis
 from .certificate import (RATE_TOLERANCE, TUBE_POINTS_PER_PATH, check_interval_certificate,
                           contraction_certificate)
-from .contraction import contraction_maps, contraction_matrices, path_degree_bound
+from .contraction import (contraction_maps, contraction_maps_at, contraction_matrices,
+                          path_degree_bound)
 from .field import PolynomialField
 from .loss import WHITENING_FLOOR, QuadraticLoss
 from .paths import MAX_PIECES, fit_demo_path
@@ -125,7 +126,8 @@ class PolynomialVectorField(Method):
         grams = None
         if self.contracting:
             coef, grams, solve_info = self._solve_sos(basis, scaled, loss, metric,
-                                                      (1.0 + self.tau_margin) * tau)
+                                                      (1.0 + self.tau_margin) * tau,
+                                                      self._tube_radius(), scale)
         else:
             t0 = time.perf_counter()
             coef, solve_info = loss.least_squares()
@@ -159,13 +161,38 @@ class PolynomialVectorField(Method):
                             f"(max sampled eigenvalue {cert['max_eig_path']:.3g})", info)
         return self
 
-    def _solve_sos(self, basis, paths, loss, metric, tau):
-        """The SOS program: loss factor + one Dette-Studden constraint per path piece."""
+    def _tube_radius(self) -> float | None:
+        """The certified tube's radius (data units), or None for the curve program."""
+        radius = getattr(self, "tube_radius", None) if self.contracting else None
+        return None if radius is None else float(radius)
+
+    def _solve_sos(self, basis, paths, loss, metric, tau, tube_radius=None, scale=1.0):
+        """The SOS program: loss factor + one SOS constraint per path piece.
+
+        The constraint is the Dette-Studden form on the piece (``tube_radius``
+        None) or the tube form of :mod:`.tube` on the piece and every
+        ``|delta| <= tube_radius`` (data units; ``scale`` turns them into the
+        scaled units of ``paths``).
+        """
         n = basis.n_dims
         name, formulation = sos.resolve_solver(self.solver, self.formulation)
-        form = sos.interval_sos_form(path_degree_bound(self.degree, self.path_degree), n)
+        degree = path_degree_bound(self.degree, self.path_degree)
         t0 = time.perf_counter()
-        maps, offset = contraction_maps(basis, paths, metric, tau, form.nodes)
+        if tube_radius is None:
+            form = sos.interval_sos_form(degree, n)
+            maps, offset = contraction_maps(basis, paths, metric, tau, form.nodes)
+            form_info = {"sos_form": form.kind}
+        else:
+            form = tube.tube_sos_form(degree, n)
+            X = tube.tube_points(paths, form, tube_radius / scale, form.grid)
+            maps, offset = contraction_maps_at(basis, X, metric, tau)
+            n_pieces, n_grid = X.shape[:2]
+            maps = form.project(maps.reshape(n_pieces, n_grid, -1)).reshape(
+                n_pieces, -1, maps.shape[-1])
+            offset = form.project(offset.reshape(n_pieces, n_grid, -1)).reshape(n_pieces, -1)
+            form_info = {"sos_form": "tube", "tube_radius": tube_radius,
+                         "gram_degrees": list(form.gram_degrees),
+                         "identity_terms": int(len(form.identity_exponents))}
         T = loss.whitening()
         maps = maps @ np.kron(T, np.eye(n))
         P, q, const = loss.transformed(T).conic_objective()
@@ -174,8 +201,8 @@ class PolynomialVectorField(Method):
                                     loss_constant=const)
         build_s = time.perf_counter() - t0
         result = sos.solve_program(program, name, self.solver_options, formulation)
-        info = {**result.info, "build_s": build_s, "sos_degree": form.degree,
-                "sos_form": form.kind, "gram_block_sizes": list(form.block_sizes),
+        info = {**result.info, "build_s": build_s, "sos_degree": form.degree, **form_info,
+                "gram_block_sizes": list(form.block_sizes),
                 **program.size_info()}
         # An inaccurate solution (an iteration limit) is kept for the independent check: fit
         # accepts it only if the certificate verifies, and fails it as solver_inaccurate if not.
@@ -216,18 +243,49 @@ class PolynomialVectorField(Method):
         field = self.field_ if field is None else field
         grams = self.grams_ if grams is None else grams
         metric, tau = self.metric_, self._tau()
+        radius = self._tube_radius()
         sos_check, solved = None, tau
         if self.contracting and grams is not None:
             # the Gram matrices certify the rate the program asked for
             solved = (1.0 + self.tau_margin) * tau
             degree = path_degree_bound(field.degree, max(p.degree for p in self.paths_))
-            form = sos.interval_sos_form(degree, field.n_dims)
-            sos_check = check_interval_certificate(
-                form, grams,
-                lambda u: self._constraint_values(field, self.paths_, metric, solved, u))
-        return contraction_certificate(field, self.paths_, validate_demos(demos), metric, tau,
-                                       required=self.contracting, sos_check=sos_check,
-                                       sos_tau=solved)
+            if radius is None:
+                form = sos.interval_sos_form(degree, field.n_dims)
+                sos_check = check_interval_certificate(
+                    form, grams,
+                    lambda u: self._constraint_values(field, self.paths_, metric, solved, u))
+            else:
+                # a tube certificate holds on the paths too (delta = 0)
+                form = tube.tube_sos_form(degree, field.n_dims)
+                sos_check = tube.check_tube_certificate(
+                    form, grams,
+                    lambda Z: self._tube_constraint_values(field, self.paths_, metric, solved,
+                                                           radius, form, Z))
+        out = contraction_certificate(field, self.paths_, validate_demos(demos), metric, tau,
+                                      required=self.contracting, sos_check=sos_check,
+                                      sos_tau=solved)
+        if radius is not None:
+            out["tube_certified"] = self._tube_check(field, out, metric, tau, radius)
+            out["verified"] = bool(out["verified"] and out["tube_certified"]["verified"])
+        return out
+
+    def _tube_check(self, field, out, metric, tau, radius) -> dict:
+        """The tube's own verdict: its SOS bound, and eigenvalues sampled on random tube points."""
+        sampled = tube.sampled_tube_eigenvalues(field, self.paths_, metric, tau, radius)
+        certified = out.get("certified_rate")
+        return {"radius": radius, "certified_rate": certified,
+                "max_eig_sampled": sampled["max_eig"], "n_sampled_points": sampled["n_points"],
+                "verified": bool(certified is not None and
+                                 certified >= (1.0 - RATE_TOLERANCE) * tau and
+                                 sampled["max_eig"] <= RATE_TOLERANCE * tau)}
+
+    @staticmethod
+    def _tube_constraint_values(field, paths, metric, tau, radius, form, Z):
+        """``-sym(M J_f(x_p(u) + radius e)) - tau M`` at ``Z = (u, e)``: (P, len(Z), n, n)."""
+        x = tube.tube_points(paths, form, radius, Z)
+        n = x.shape[-1]
+        J = field.jacobian(x.reshape(-1, n))
+        return -contraction_matrices(J, metric, tau).reshape(x.shape[0], len(Z), n, n)
 
     @staticmethod
     def _constraint_values(field, paths, metric, tau, u):
@@ -295,6 +353,13 @@ class PolynomialVectorField(Method):
                 "objective_scaling": "loss / total duration (mean squared velocity error)",
                 "coefficient_whitening": f"C = T Y, T from the SVD of the loss factor, "
                                          f"singular values floored at {WHITENING_FLOOR} s_max",
+                "tube": "none: the paths only" if self.tube_radius is None else
+                f"radius {self.tube_radius} (data units): SOS in (u, e), |delta| = r |e| <= r, "
+                "multipliers 1 - u^2 and 1 - |e|^2, matrix Gram forms in tensor Chebyshev "
+                "products of total degree <= ceil(D / 2) (and - 1); identity matched on tensor "
+                "Chebyshev coefficients; checker: identity on "
+                f"{tube.CHECK_POINTS_PER_PIECE} random tube points + grid per piece, and "
+                f"lambda_max at {4 * tube.CHECK_POINTS_PER_PIECE} random tube points per piece",
                 "certificate_acceptance": f"certified rate >= (1 - {RATE_TOLERANCE}) tau; a "
                                           "solution the solver calls inaccurate (iteration "
                                           "limit) is kept only if it passes this check",
@@ -389,6 +454,11 @@ class CVFP(PolynomialVectorField):
         still checks ``tau``: room for a first-order solver's (SCS) residuals, so
         that an iteration-limited solution can still be certified. 0 (default)
         solves for tau itself.
+    tube_radius : float or None
+        None (default): the paper's constraint, on the paths only. A number r
+        (data units, mm on LASA): ``-sym(M J_f(x_p(t) + delta)) - tau M`` SOS for
+        every ``|delta| <= r`` too (:mod:`.tube`), so contraction is certified on
+        a tube of radius r. 0 gives the curve program's fields in the tube form.
     """
 
     name = "cvfp"
@@ -406,13 +476,14 @@ class CVFP(PolynomialVectorField):
         "solver_options": [None, Mapping()],
         "formulation": Options(sos.FORMULATIONS),
         "tau_margin": Interval(float, 0, 1, closed="left"),
+        "tube_radius": [None, Interval(float, 0, None)],
     }
 
     def __init__(self, degree: int = 5, tau: float = 1.0, metric: list | None = None,
                  solver: str = "CLARABEL", solver_options: dict | None = None,
                  formulation: str = "auto", path_degree: int = 1, path_pieces: int | None = None,
                  path_tol: float = 0.02, goal_equilibrium: bool = True, ridge: float = 0.0,
-                 tau_margin: float = 0.0):
+                 tau_margin: float = 0.0, tube_radius: float | None = None):
         self.degree = degree
         self.tau = tau
         self.metric = metric
@@ -425,3 +496,4 @@ class CVFP(PolynomialVectorField):
         self.goal_equilibrium = goal_equilibrium
         self.ridge = ridge
         self.tau_margin = tau_margin
+        self.tube_radius = tube_radius
