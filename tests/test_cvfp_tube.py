@@ -59,8 +59,9 @@ def test_the_tube_fit_is_verified_by_the_independent_checker(tube_fit):
     assert tc["max_eig_sampled"] <= 0.0
     assert cert["sos"]["identity_residual_rel"] < 1e-6
     assert tube_fit.fit_info_["solve"]["sos_form"] == "tube"
-    # the sampled tube at rate tau / 2 reaches at least the certified radius
-    assert cert["tube_empirical"]["radius"] >= 0.9 * RADIUS
+    # the sampled tube (rate tau / 2, radii on a geometric grid) first fails beyond the radius
+    first = cert["tube_empirical"]["first_violation_radius"]
+    assert first is None or first > RADIUS
     assert "radius 3.0" in tube_fit.choices()["tube"]
 
 
