@@ -66,7 +66,8 @@ def main(argv=None) -> int:
         "# CVF-P fit time: tube program against the curve program",
         "",
         f"Degree {args.degree}, tau {args.tau}, Clarabel defaults; medians of {args.repeats} "
-        f"fits per row, in one process, started {started}. Machine: {mach}. Load average "
+        f"fits per row, in one process, started {started}. Machine: {mach['cpu']} "
+        f"({mach['logical_cores']} logical cores), Clarabel {mach.get('clarabel')}. Load average "
         f"{load_start[0]:.2f} at the start, {load_end[0]:.2f} at the end (a shared machine "
         "inflates wall times; the ratios compare fits made side by side).",
         "",
