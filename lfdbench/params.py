@@ -218,6 +218,12 @@ class Parametrised:
 
     config_group: ClassVar[str] = ""
     param_constraints: ClassVar[dict] = {}
+    #: parameters added after records were published, each with the default that leaves the
+    #: plugin exactly as it was before the parameter existed (a test of the plugin's should
+    #: prove that). At that default a parameter is left out of the job's identity, so the
+    #: published records keep their hashes and folders and are reused; any other value is
+    #: part of the identity like every parameter.
+    added_params: ClassVar[dict] = {}
 
     @classmethod
     def _param_names(cls) -> list[str]:

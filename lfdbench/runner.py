@@ -74,6 +74,22 @@ def _with_defaults(kind: str, node) -> dict:
     return {**full, **node}
 
 
+def _identity_node(kind: str, node):
+    """A filled-in plugin node as it enters the job hash: an ``added_params`` entry at its
+    declared default is left out (see :class:`lfdbench.params.Parametrised`)."""
+    if not isinstance(node, dict):
+        return node
+    try:
+        added = registry.get_class(kind, node.get("name")).added_params
+    except (LfdBenchError, TypeError, AttributeError):
+        return node
+    return {k: v for k, v in node.items() if not (k in added and _same_value(v, added[k]))}
+
+
+def _same_value(a, b) -> bool:
+    return type(a) is type(b) and a == b
+
+
 @dataclass(frozen=True)
 class JobSpec:
     """One job, described once: its config, identity, hash, task id and folder name.
@@ -93,7 +109,8 @@ class JobSpec:
         for kind in ("method", "task"):
             if isinstance(cfg.get(kind), dict):
                 cfg[kind] = _with_defaults(kind, cfg[kind])
-        identity = {k: cfg.get(k) for k in IDENTITY_KEYS}
+        identity = {k: _identity_node(k, cfg.get(k)) if k in ("method", "task") else cfg.get(k)
+                    for k in IDENTITY_KEYS}
         blob = json.dumps(to_jsonable(identity), sort_keys=True, separators=(",", ":"))
         digest = hashlib.sha256(blob.encode()).hexdigest()[:10]
         task_id = _task_id(cfg)

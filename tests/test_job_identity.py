@@ -96,6 +96,35 @@ def test_every_setting_moves_the_hash_or_is_declared_execution_only(method, task
     assert not unclassified, f"settings that change results but not the job hash: {unclassified}"
 
 
+def test_an_added_parameter_at_its_declared_default_leaves_the_identity_unchanged():
+    cfg = composed("cvfp", "lasa")
+    assert registry.get_class("method", "cvfp").added_params == {"tube_radius": None}
+    assert cfg["method"]["tube_radius"] is None
+    before = copy.deepcopy(cfg)
+    del before["method"]["tube_radius"]  # a config from before the parameter existed
+    assert runner.job_id(before) == runner.job_id(cfg)
+    for other in (2.0, 0.0):  # 0.0 == None's program in theory, not in the identity
+        tube = copy.deepcopy(cfg)
+        tube["method"]["tube_radius"] = other
+        assert runner.job_hash(tube) != runner.job_hash(cfg)
+
+
+def test_every_committed_record_reproduces_its_id_and_hash():
+    """A rerun of a published experiment finds its records (same folders, reused)."""
+    import json
+
+    records = sorted((Path(__file__).parents[1] / "results").glob("*/*/run.json"))
+    assert len(records) > 400
+    wrong = []
+    for path in records:
+        rec = json.loads(path.read_text())
+        spec = runner.JobSpec.from_config(rec["config"])
+        if (spec.id, spec.hash) != (rec["job_id"], rec["job_hash"]) or \
+                path.parent.name != rec["job_id"]:
+            wrong.append(f"{path.parent.parent.name}/{path.parent.name}: {spec.id}")
+    assert not wrong, wrong[:5]
+
+
 def test_every_integrator_setting_is_in_the_identity():
     cfg = composed("vfp", "lasa")
     assert set(cfg["integrator"]) == {"method", "rtol", "atol", "windows", "max_evals",

@@ -478,6 +478,9 @@ class CVFP(PolynomialVectorField):
         "tau_margin": Interval(float, 0, 1, closed="left"),
         "tube_radius": [None, Interval(float, 0, None)],
     }
+    # None is the paper's program, unchanged (tests/test_cvfp_tube.py): records made before
+    # the tube existed keep their identity
+    added_params = {"tube_radius": None}
 
     def __init__(self, degree: int = 5, tau: float = 1.0, metric: list | None = None,
                  solver: str = "CLARABEL", solver_options: dict | None = None,
