@@ -1,5 +1,5 @@
 # @package _global_
-# The seed paper's Figure 4: GridDTWD on Angle, GShape and JShape by every method.
+# The seed paper's Figure 4: GridDTWD on Angle, GShape and JShape by the paper's five methods.
 defaults:
   - override /task: lasa
   - override /hydra/launcher: local_parallel
@@ -9,5 +9,5 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      method: glob(*)
+      method: vfp,cvfp,dmp,seds,clfdm
       task.shape: Angle,GShape,JShape

@@ -1,5 +1,6 @@
 # @package _global_
-# The seed paper's Table 1: LASA Angle, every registered method, paper settings.
+# The seed paper's Table 1: LASA Angle, the paper's five methods, paper settings (add yours
+# with e.g. `method=vfp,cvfp,dmp,seds,clfdm,mine`).
 # Run sequentially so TrainingTime and IntegrationSpeed are not inflated by a
 # second job sharing the 2 cores.
 defaults:
@@ -12,4 +13,4 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      method: glob(*)
+      method: vfp,cvfp,dmp,seds,clfdm
