@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Set up lfdbench and reproduce the seed paper's Table 1 on LASA Angle with every
-# registered method. Recomputes every job (force=true; pass force=false to reuse
+# Set up lfdbench and reproduce the seed paper's Table 1 on LASA Angle with the paper's
+# five methods. Recomputes every job (force=true; pass force=false to reuse
 # finished records) and writes records, tables and index.html to outputs/paper_table1/.
 # Nothing under results/ changes: publishing there is an explicit step, printed at the
 # end (lfdbench publish outputs/paper_table1 results/paper_table1), or pass --publish.
