@@ -268,3 +268,24 @@ def test_a_metric_of_the_wrong_size_is_caught_in_fit(lin_demos):
     CVFP(metric=np.eye(3).tolist()).validate_params()
     with pytest.raises(ConfigError, match=r"\.metric must be a 2x2 matrix for 2-D demonstrations"):
         CVFP(metric=np.eye(3).tolist()).fit(lin_demos)
+
+
+def _decay_demos(n_dims: int):
+    t = np.linspace(0.0, 2.0, 41)
+    x0 = np.linspace(1.0, 0.5, n_dims)
+    x = np.exp(-t)[:, None] * x0
+    return [Demonstration(t, x, -x, name=f"decay{n_dims}")]
+
+
+def test_an_oversized_contraction_program_stops_at_once_saying_which_degrees_suit():
+    from lfdbench.methods.polyfield.estimator import MAX_SOS_COEFFICIENTS
+
+    # 7-D degree 5: 7 x (792 - 1) coefficients (no constant term), refused before any solve
+    with pytest.raises(FitFailed) as err:
+        CVFP(degree=5).fit(_decay_demos(7))
+    assert err.value.status == "too_large" and err.value.info["n_coefficients"] == 7 * 791
+    assert "in 7-D use method.degree<=4" in str(err.value)
+    assert 7 * (330 - 1) <= MAX_SOS_COEFFICIENTS < 7 * 791  # degree 4 passes, degree 5 not
+    # the same degree in 2-D is small and solves; VF-P (no SOS program) is never refused
+    assert CVFP(degree=5, tau=0.5).fit(_decay_demos(2)).fit_info_["n_coefficients"] == 2 * 20
+    assert VFP(degree=5).fit(_decay_demos(7)).fit_info_["n_coefficients"] == 7 * 791

@@ -51,6 +51,12 @@ PATH_AND_FIELD_CONSTRAINTS = {
 }
 
 
+#: the largest contraction program, in field coefficients, that is measured to solve: 7-D degree
+#: 4 (2303 coefficients) solves and certifies with Clarabel in 10-20 s; 7-D degree 5 (5537)
+#: ends in Clarabel's NumericalError after about a minute (2-core Intel Xeon, 2026-12-15)
+MAX_SOS_COEFFICIENTS = 2500
+
+
 class PolynomialVectorField(Method):
     """A polynomial field fitted to piecewise-polynomial paths; CVF-P if ``contracting``.
 
@@ -114,6 +120,8 @@ class PolynomialVectorField(Method):
         paths = [p for p, _ in fitted]
         scaled = [p.scaled(1.0 / scale) for p in paths]
         basis = MonomialBasis.of_degree(n, self.degree, include_constant=not self.goal_equilibrium)
+        if self.contracting:
+            self._refuse_oversized(basis.n_terms * n, n)
         data_loss = QuadraticLoss.from_paths(basis, scaled)
         loss = data_loss.with_ridge(self.ridge)
         t_setup = time.perf_counter()
@@ -160,6 +168,20 @@ class PolynomialVectorField(Method):
                             f"certifies rate {cert.get('certified_rate')} < tau = {tau} "
                             f"(max sampled eigenvalue {cert['max_eig_path']:.3g})", info)
         return self
+
+    def _refuse_oversized(self, n_coefficients: int, n_dims: int):
+        """Stop at once, saying which degrees suit this dimension, rather than after minutes
+        of a solve that ends in a numerical error."""
+        if n_coefficients <= MAX_SOS_COEFFICIENTS:
+            return
+        fits = [d for d in range(1, self.degree) if n_dims * (MonomialBasis.of_degree(
+            n_dims, d, include_constant=not self.goal_equilibrium).n_terms) <= MAX_SOS_COEFFICIENTS]
+        raise FitFailed(
+            "too_large", f"degree {self.degree} in {n_dims}-D has {n_coefficients} field "
+            f"coefficients, more than the {MAX_SOS_COEFFICIENTS} the exact SOS program is "
+            f"measured to solve; in {n_dims}-D use method.degree<={max(fits, default=1)} "
+            "(iiwa_fig6 uses 2; 7-D degree 4 with method.ridge=1e-6 solves in 10-20 s)",
+            {"n_coefficients": n_coefficients})
 
     def _tube_radius(self) -> float | None:
         """The certified tube's radius (data units), or None for the curve program."""
