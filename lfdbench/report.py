@@ -186,14 +186,18 @@ def _settings(rec: dict) -> dict:
     return out
 
 
-def _column_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
+def _column_labels(recs: list[dict], id_fallback: bool = True, ignore: tuple = (),
+                   number: bool | None = None) -> list[str]:
     """Method display name, plus the sweep and the settings that differ between its runs.
 
     The sweep (the sub-folder a run came from, when the report merges several) comes
     first, then the method parameters, seed, integrator and task settings that differ.
     Runs of one method with the same settings (e.g. one per LASA shape) share a label
     unless ``id_fallback`` (one table, one task), which then numbers them; never a hash.
+    ``ignore``: settings left out of the label (:data:`SEED_KEYS` to pool seeds);
+    ``number``: whether runs with one label are numbered (default ``id_fallback``).
     """
+    number = id_fallback if number is None else number
     labels = []
     by_method: dict[str, list[dict]] = {}
     for rec in recs:
@@ -205,18 +209,117 @@ def _column_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
             settings = [_settings(r) for r in group]
             mine = _settings(rec)
             keys = list(dict.fromkeys(k for st in settings for k in st))
-            differ = [k for k in keys if len({repr(st.get(k)) for st in settings}) > 1]
+            differ = [k for k in keys if len({repr(st.get(k)) for st in settings}) > 1
+                      and k not in ignore]
             if not id_fallback:  # one label per method and settings across variants
                 differ = [k for k in differ if not k.startswith("task.")]
             parts = [f"{k}={mine.get(k)}" for k in differ]
             if len({r.get("_sweep") or "" for r in group}) > 1 and rec.get("_sweep"):
                 parts.insert(0, str(rec["_sweep"]))
-            if not parts and id_fallback:
+            if not parts and number:
                 parts = [f"run {group.index(rec) + 1}"]
             if parts:
                 label = f"{label} ({', '.join(parts)})"
         labels.append(label)
     return labels
+
+
+#: settings that are a run's seed: the job's, and the method parameter the runner fills from it
+SEED_KEYS = ("seed", "random_state")
+
+
+def _seed_of(rec: dict):
+    return rec.get("seed")
+
+
+def seed_labels(recs: list[dict], id_fallback: bool = True) -> list[str]:
+    """Column labels in which runs that differ only by their seed share one label.
+
+    Runs of one method, sweep and task id whose settings are equal but for
+    :data:`SEED_KEYS`, with distinct seeds, are one seed group; every run whose label
+    without its seed names such a group gets that label with the number of seeds,
+    ``"LPV-DS (3 seeds)"``, so that a table shows their mean and spread, never one seed
+    as the result. Every other run keeps its :func:`_column_labels` label (so a folder
+    with one seed per setting is labelled exactly as before).
+    """
+    base = _column_labels(recs, id_fallback)
+    seedless = _column_labels(recs, id_fallback, ignore=SEED_KEYS, number=False)
+    groups: dict[tuple, list[int]] = {}
+    for i, rec in enumerate(recs):
+        rest = {k: v for k, v in _settings(rec).items() if k not in SEED_KEYS}
+        key = (seedless[i], rec["task"].get("id") or rec["task"].get("name"), repr(rest))
+        groups.setdefault(key, []).append(i)
+    seeded: dict[str, set] = {}
+    clean = set()  # runs in a group whose seeds are all distinct
+    for key, idx in groups.items():
+        seeds = [repr(_seed_of(recs[i])) for i in idx]
+        if len(set(seeds)) == len(seeds):
+            clean.update(idx)
+            if len(idx) > 1:
+                seeded.setdefault(key[0], set())
+    for i in clean:
+        if seedless[i] in seeded:
+            seeded[seedless[i]].add(repr(_seed_of(recs[i])))
+    def pooled(label: str) -> str:
+        n = f"{len(seeded[label])} seeds"
+        return f"{label[:-1]}; {n})" if label.endswith(")") else f"{label} ({n})"
+
+    return [pooled(seedless[i]) if i in clean and seedless[i] in seeded else base[i]
+            for i in range(len(recs))]
+
+
+def _seed_cell(metric: str, values: list, spec: dict) -> tuple[str, object]:
+    """One table cell for the runs of a seed group: ``mean ± std`` over the seeds that gave a
+    finite value (``k/n`` counts summed), with how many did not; and the raw value (the mean)."""
+    if values and all(isinstance(v, str) and "/" in v for v in values if v is not None) \
+            and any(v is not None for v in values):
+        num = den = 0
+        for v in values:
+            if v is None:
+                continue
+            a, _, b = v.partition("/")
+            try:
+                num, den = num + int(a), den + int(b)
+            except ValueError:
+                return "—", None
+        text = f"{num}/{den}"
+        missing = sum(v is None for v in values)
+        return (text + (f" [{missing} n/a]" if missing else "")), text
+    nums = [_as_number(metric, v) for v in values]
+    finite = [x for x in nums if x is not None and math.isfinite(x)]
+    if not finite:
+        return ("∞" if any(x is not None and math.isinf(x) for x in nums) else "—"), None
+    mean, std = float(np.mean(finite)), float(np.std(finite))
+    text = f"{format_value(metric, mean, spec)} ± {format_value(metric, std, spec)}"
+    if len(finite) < len(values):
+        text += f" [{len(values) - len(finite)} n/a]"
+    return text, mean
+
+
+def _seed_group_cell(metric: str, group: list[dict], spec: dict) -> str:
+    """A variant table's cell for a seed group: mean ± std over the seeds that ran, and how
+    many failed (or their status, when none ran)."""
+    ok = [r for r in group if r["status"] == "ok"]
+    if not ok:
+        return "/".join(sorted({r["status"] for r in group})) + f" ({len(group)} seeds)"
+    text, _ = _seed_cell(metric, [(r.get("metrics") or {}).get(metric) for r in ok], spec)
+    n_bad = len(group) - len(ok)
+    return text + (f" [{n_bad} of {len(group)} seeds failed]" if n_bad else "")
+
+
+def _seed_status(group: list[dict]) -> str:
+    n_ok = sum(r["status"] == "ok" for r in group)
+    if n_ok == len(group):
+        return f"ok ({n_ok} seeds)"
+    kinds = sorted({f"{r['status']}: {r.get('failure_kind')}" for r in group if r["status"] != "ok"})
+    return f"{n_ok}/{len(group)} seeds ok; {'; '.join(kinds)}"
+
+
+def _seed_certificate(group: list[dict]) -> str:
+    flags = [_certificate_flag(r) for r in group]
+    if len(set(flags)) == 1:
+        return flags[0]
+    return f"{flags.count('yes')}/{len(flags)} yes"
 
 
 def _order(rec) -> float:
@@ -267,7 +370,10 @@ def table1(records: list[dict], metric_names: list[str] | None = None,
     ref_cols = (ref or {}).get("columns") or {}
     ref_settings = (ref or {}).get("settings") or {}
     ref_label = (ref or {}).get("label") or "paper"
-    labels = _column_labels(recs)
+    labels = seed_labels(recs)
+    columns: dict[str, list[dict]] = {}
+    for label, rec in zip(labels, recs):
+        columns.setdefault(label, []).append(rec)
     formatted, raw = {}, {}
     rows = list(metric_names) + ["Status", "CertificateVerified"]
     placed = set()
@@ -276,17 +382,31 @@ def table1(records: list[dict], metric_names: list[str] | None = None,
         col = ref_cols[name] or {}
         return [str(col.get(m, "") or "—") for m in metric_names] + [ref_label, ""]
 
-    for label, rec in zip(labels, recs):
-        fcol, rcol = [], []
-        failed = rec["status"] != "ok"
-        for m in metric_names:
-            value = (rec.get("metrics") or {}).get(m)
-            rcol.append(value)
-            fcol.append(f"{rec['status']}" if failed and value is None
-                        else format_value(m, value, _spec(specs, m)))
-        status = rec["status"] if not failed else f"{rec['status']}: {rec.get('failure_kind')}"
-        fcol += [status, _certificate_flag(rec)]
-        rcol += [status, _certificate_flag(rec)]
+    for label, group in columns.items():
+        rec = group[0]
+        fcol, rcol, ours = [], [], []
+        if len(group) == 1:
+            failed = rec["status"] != "ok"
+            for m in metric_names:
+                value = (rec.get("metrics") or {}).get(m)
+                rcol.append(value)
+                ours.append(value)
+                fcol.append(f"{rec['status']}" if failed and value is None
+                            else format_value(m, value, _spec(specs, m)))
+            status = rec["status"] if not failed else f"{rec['status']}: {rec.get('failure_kind')}"
+            cert = _certificate_flag(rec)
+        else:  # a seed group: mean and spread over its seeds
+            for m in metric_names:
+                values = [(r.get("metrics") or {}).get(m) for r in group]
+                text, value = _seed_cell(m, values, _spec(specs, m))
+                fcol.append(text)
+                rcol.append(value)
+                nums = [_as_number(m, v) for v in values]
+                nums = [x for x in nums if x is not None and math.isfinite(x)]
+                ours.append(float(np.mean(nums)) if nums else None)
+            status, cert = _seed_status(group), _seed_certificate(group)
+        fcol += [status, cert]
+        rcol += [status, cert]
         formatted[label], raw[label] = fcol, rcol
         name = rec["method"]["name"]
         if name in ref_cols and name not in placed and \
@@ -294,9 +414,8 @@ def table1(records: list[dict], metric_names: list[str] | None = None,
             placed.add(name)
             head = f"{method_label(rec)} ({ref_label})"
             formatted[head] = raw[head] = ref_column(name)
-            diffs = [relative_difference(m, (rec.get("metrics") or {}).get(m),
-                                         (ref_cols[name] or {}).get(m, ""), _spec(specs, m))
-                     for m in metric_names]
+            diffs = [relative_difference(m, v, (ref_cols[name] or {}).get(m, ""), _spec(specs, m))
+                     for m, v in zip(metric_names, ours)]
             formatted[f"{method_label(rec)} Δ"] = [_format_diff(d) for d in diffs] + ["", ""]
             raw[f"{method_label(rec)} Δ"] = diffs + [None, None]
     display = {**((ref or {}).get("names") or {}),
@@ -465,18 +584,23 @@ def write_variant_tables(family: str, recs: list[dict], out_dir: Path, folder: P
     to each run's figures in ``folder`` (relative to it, where the page normally sits)."""
     specs = metric_specs(recs)
     headline = [m for m, sp in specs.items() if sp.get("headline")] or _task_metric_names(recs)[:4]
-    labels = _column_labels(recs, id_fallback=False)
+    labels = seed_labels(recs, id_fallback=False)
     methods = list(dict.fromkeys(labels[i] for i in sorted(range(len(recs)),
                                                           key=lambda i: _sort_key(recs[i]))))
+    cells: dict[tuple[str, str], list[dict]] = {}  # (variant, label) -> its runs (seeds)
+    for rec, label in zip(recs, labels):
+        cells.setdefault((rec["task"].get("id").split("/")[-1], label), []).append(rec)
     variants = sorted({r["task"].get("id") for r in recs})
     parts = [f"# {family}: headline metrics per variant and method\n\n"
              f"Generated by `lfdbench report` from {len(recs)} run records. Do not edit by hand. "
              "`failed` / `skipped`: the run's status (reason in `runs.csv`); a blank cell: no run.\n"]
     for metric in headline:
         grid = pd.DataFrame("", index=[v.split("/")[-1] for v in variants], columns=methods)
-        for rec, label in zip(recs, labels):
-            row = rec["task"].get("id").split("/")[-1]
-            if rec["status"] != "ok":
+        for (row, label), group in cells.items():
+            rec = group[0]
+            if len(group) > 1:
+                grid.loc[row, label] = _seed_group_cell(metric, group, _spec(specs, metric))
+            elif rec["status"] != "ok":
                 grid.loc[row, label] = rec["status"]
             else:
                 grid.loc[row, label] = format_value(metric, (rec.get("metrics") or {}).get(metric),
@@ -484,10 +608,13 @@ def write_variant_tables(family: str, recs: list[dict], out_dir: Path, folder: P
         grid.index.name = "variant"
         parts.append(f"\n## {row_label(metric, _spec(specs, metric))}\n\n" + to_markdown(grid))
     figures = pd.DataFrame("", index=[v.split("/")[-1] for v in variants], columns=methods)
-    for rec, label in zip(recs, labels):
-        pngs = sorted((folder / rec["job_id"]).glob("*.png"))
-        figures.loc[rec["task"].get("id").split("/")[-1], label] = " · ".join(
-            f"[{png.stem}]({rec['job_id']}/{png.name})" for png in pngs)
+    for (row, label), group in cells.items():
+        links = []
+        for rec in group:  # a seed group links every seed's figures, each named by its seed
+            tag = f" seed {_seed_of(rec)}" if len(group) > 1 else ""
+            links += [f"[{png.stem}{tag}]({rec['job_id']}/{png.name})"
+                      for png in sorted((folder / rec["job_id"]).glob("*.png"))]
+        figures.loc[row, label] = " · ".join(links)
     if (figures != "").any().any():
         figures.index.name = "variant"
         parts.append("\n## Figures of each run\n\n" + to_markdown(figures))
@@ -497,8 +624,9 @@ def write_variant_tables(family: str, recs: list[dict], out_dir: Path, folder: P
 def family_table(recs: list[dict]) -> pd.DataFrame:
     """One row per run: method label, variant (task id), status and metrics as numbers."""
     rows = []
-    for rec, label in zip(recs, _column_labels(recs, id_fallback=False)):
-        row = {"method": label, "task_id": rec["task"].get("id"), "status": rec["status"]}
+    for rec, label in zip(recs, seed_labels(recs, id_fallback=False)):
+        row = {"method": label, "task_id": rec["task"].get("id"), "status": rec["status"],
+               "seed": repr(_seed_of(rec))}
         for k, v in (rec.get("metrics") or {}).items():
             row[k] = _as_number(k, v)
         rows.append(row)
@@ -521,18 +649,32 @@ def write_family_summary(family: str, recs: list[dict], out_dir: Path) -> list[P
         filled = col.where(df.status == "ok")
         worst = np.inf if m in lower else -np.inf
         filled = filled.fillna(worst).replace({np.nan: worst})
-        ranks[m] = filled.groupby(df.task_id).rank(ascending=m in lower, method="average")
+        # one value per variant and method: the mean over its seeds (a failed seed makes it
+        # the worst), ranked among the methods; every run of the method gets that rank
+        per_cell = filled.groupby([df.task_id, df.method], sort=False).transform("mean")
+        cell_first = ~pd.DataFrame({"t": df.task_id, "m": df.method}).duplicated()
+        cell_rank = per_cell[cell_first].groupby(df.task_id[cell_first]).rank(
+            ascending=m in lower, method="average")
+        key = list(zip(df.task_id, df.method))
+        lookup = dict(zip([k for k, f in zip(key, cell_first) if f], cell_rank))
+        ranks[m] = pd.Series([lookup[k] for k in key], index=df.index)
     rank_df = pd.DataFrame(ranks)
     summary_rows, fmt_rows = [], []
+    multi_seed = bool((df.groupby("method").seed.nunique() > 1).any())
     for method, g in df.groupby("method", sort=False):
         n = len(g)
         n_failed = int((g.status == "failed").sum())
         row = {"method": method, "runs": n, "failed": n_failed,
                "skipped": int((g.status == "skipped").sum())}
         frow = dict(row)
+        n_seeds = g.seed.nunique()
+        if multi_seed:
+            row["seeds"] = int(n_seeds)
         for m in metric_names:
-            vals = g[m].astype(float)
-            vals = vals[np.isfinite(vals)]
+            runs = g[m].astype(float)
+            finite = runs[np.isfinite(runs)]
+            # the spread over variants is of each variant's mean over its seeds
+            vals = finite.groupby(g.task_id[finite.index], sort=False).mean()
             mean, std = (float(vals.mean()), float(vals.std(ddof=0))) if len(vals) else (None, None)
             med = float(vals.median()) if len(vals) else None
             rank = float(rank_df.loc[g.index, m].mean())
@@ -541,12 +683,20 @@ def write_family_summary(family: str, recs: list[dict], out_dir: Path) -> list[P
             cell = "—" if mean is None else (f"{format_value(m, mean, _spec(specs, m))} ± "
                                               f"{format_value(m, std, _spec(specs, m))}"
                                               f" (r {rank:.1f})")
-            if len(vals) < n:
-                cell += f" [{n - len(vals)} n/a]"
+            if n_seeds > 1 and len(finite):
+                # the spread over seeds of the mean over variants
+                per_seed = finite.groupby(g.seed[finite.index], sort=False).mean()
+                seed_std = float(per_seed.std(ddof=0))
+                row[f"{m}_seed_std"] = seed_std
+                cell += f" ± {format_value(m, seed_std, _spec(specs, m))} over {n_seeds} seeds"
+            elif multi_seed:
+                row[f"{m}_seed_std"] = None
+            if len(finite) < n:
+                cell += f" [{n - len(finite)} n/a]"
             frow[m] = cell
         summary_rows.append(row)
         fmt_rows.append(frow)
-    rank_of = {label: _order(rec) for rec, label in zip(recs, _column_labels(recs, id_fallback=False))}
+    rank_of = {label: _order(rec) for rec, label in zip(recs, seed_labels(recs, id_fallback=False))}
     order = sorted(range(len(fmt_rows)), key=lambda i: rank_of.get(fmt_rows[i]["method"], math.inf))
     fmt = pd.DataFrame([fmt_rows[i] for i in order]).set_index("method").T
     fmt = fmt.rename(index={m: row_label(m, _spec(specs, m)) for m in metric_names})
@@ -558,7 +708,13 @@ def write_family_summary(family: str, recs: list[dict], out_dir: Path) -> list[P
             "Each cell: mean ± standard deviation over the variants where the metric is defined "
             "(in the units of its row), then `r` the mean rank of the method per variant (1 = best; "
             "a failed run ranks last; ties share the mean rank). `[k n/a]`: k runs without a "
-            "finite value (failed, diverged or never reached the goal).\n\n")
+            "finite value (failed, diverged or never reached the goal).\n"
+            + ("A method run with several seeds (`k seeds` in its name): the first ± is over the "
+               "variants of each variant's mean over the seeds, the second (`over k seeds`) the "
+               "standard deviation over the seeds of the mean over the variants; its rank per "
+               "variant is that of its mean over the seeds (a failed seed ranks it last there).\n"
+               if multi_seed else "")
+            + "\n")
     written = [atomic_write_text(out_dir / f"summary_{family}.md", text + to_markdown(fmt)),
                atomic_write_text(out_dir / f"summary_{family}.csv", _csv_text(raw.set_index("method")))]
     for m in metric_names:  # the metrics the task asked to see drawn per variant
