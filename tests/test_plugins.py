@@ -17,7 +17,7 @@ from lfdbench.configs import register_plugin_configs
 
 from conftest import REPO, run_cli
 
-BUILTIN_METHODS = ["clfdm", "cvfp", "dmp", "seds", "vfp"]
+BUILTIN_METHODS = ["clfdm", "cvfp", "dmp", "lpvds", "seds", "vfp"]
 BUILTIN_TASKS = ["iiwa", "lasa"]
 
 
@@ -49,7 +49,7 @@ def test_task_contract(name, label, check):
 def test_core_names_no_plugin_and_imports_none():
     """No module under lfdbench/ imports from methods/ or tasks/ or names a built-in plugin."""
     names = BUILTIN_METHODS + BUILTIN_TASKS + ["polyfield", "gmr", "CVF-P", "VF-P", "SEDS",
-                                               "CLFDM", "DMP", "LASA", "iiwa", "GridDTWD"]
+                                               "CLFDM", "DMP", "LASA", "iiwa", "GridDTWD", "LPVDS", "LPV-DS"]
     offenders = []
     for path in sorted((REPO / "lfdbench").rglob("*.py")):
         tree = ast.parse(path.read_text())
