@@ -177,3 +177,33 @@ def test_fit_on_synthetic_demos_is_deterministic():
     b = LPVDS(seed=3).fit(synthetic_demos())
     np.testing.assert_array_equal(a.A_, b.A_)
     np.testing.assert_array_equal(a.P_, b.P_)
+
+
+def _failing_solver(monkeypatch, failing):
+    import cvxpy as cp
+
+    real = cp.Problem.solve
+
+    def solve(self, *args, solver=None, **kwargs):
+        if solver in failing:
+            raise cp.error.SolverError(f"toy failure of {solver}")
+        return real(self, *args, solver=solver, **kwargs)
+
+    monkeypatch.setattr(cp.Problem, "solve", solve)
+
+
+def test_scs_takes_over_when_clarabel_fails(angle, monkeypatch):
+    _failing_solver(monkeypatch, {"CLARABEL"})
+    model = LPVDS(max_components=4).fit(angle.fit_sets()["main"])
+    attempts = model.fit_info_["program"]["attempts"]
+    assert [a["solver"] for a in attempts] == ["CLARABEL", "SCS"]
+    assert attempts[0]["status"] == "solver_error" and "toy failure" in attempts[0]["error"]
+    assert model.fit_info_["program"]["solver_used"] == "SCS"
+    assert model.fit_info_["certificate"]["verified"]
+
+
+def test_no_solver_is_a_clear_fit_failure(angle, monkeypatch):
+    _failing_solver(monkeypatch, {"CLARABEL", "SCS"})
+    with pytest.raises(FitFailed, match="not solved by CLARABEL or SCS") as err:
+        LPVDS(max_components=4).fit(angle.fit_sets()["main"])
+    assert err.value.status == "solver_failed"

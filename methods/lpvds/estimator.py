@@ -213,18 +213,18 @@ class LPVDS(Method):
                             {"program": sdp_info, "lyapunov": p_info, "mixture": gmm_info})
 
         certificate = lmi_check(A, P, float(self.eps))
-        self.fit_info_ = {"n_samples": int(n_samples), "n_components": int(len(gmm.weights_)),
-                          "mixture": gmm_info, "lyapunov": p_info, "program": sdp_info,
-                          "certificate": certificate,
-                          "train_rmse": float(np.sqrt(np.mean(np.sum(
-                              (np.einsum("nk,kij,nj->ni", H, A, X - attractor) - Xd) ** 2,
-                              axis=1)))),
-                          "seconds": time.perf_counter() - start}
+        fit_info = {"n_samples": int(n_samples), "n_components": int(len(gmm.weights_)),
+                    "mixture": gmm_info, "lyapunov": p_info, "program": sdp_info,
+                    "certificate": certificate,
+                    "train_rmse": float(np.sqrt(np.mean(np.sum(
+                        (np.einsum("nk,kij,nj->ni", H, A, X - attractor) - Xd) ** 2, axis=1)))),
+                    "seconds": time.perf_counter() - start}
         if not certificate["verified"]:
             raise FitFailed("lmi_violated",
                             "LPV-DS stability LMI does not hold on the fitted parameters: max "
                             f"eig(A_k^T P + P A_k) = {certificate['max_eig_lmi']:.3g}, min eig P "
-                            f"= {certificate['min_eig_P']:.3g}", dict(self.fit_info_))
+                            f"= {certificate['min_eig_P']:.3g}", fit_info)
+        self.fit_info_ = fit_info
         self.priors_ = np.asarray(gmm.weights_, float)
         self.means_ = means
         self.covariances_ = covs
