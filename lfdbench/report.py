@@ -680,17 +680,18 @@ def write_family_summary(family: str, recs: list[dict], out_dir: Path) -> list[P
             rank = float(rank_df.loc[g.index, m].mean())
             row.update({f"{m}_mean": mean, f"{m}_std": std, f"{m}_median": med,
                         f"{m}_n": int(len(vals)), f"{m}_rank": rank})
-            cell = "—" if mean is None else (f"{format_value(m, mean, _spec(specs, m))} ± "
-                                              f"{format_value(m, std, _spec(specs, m))}"
-                                              f" (r {rank:.1f})")
+            seed_part = ""
             if n_seeds > 1 and len(finite):
                 # the spread over seeds of the mean over variants
                 per_seed = finite.groupby(g.seed[finite.index], sort=False).mean()
                 seed_std = float(per_seed.std(ddof=0))
                 row[f"{m}_seed_std"] = seed_std
-                cell += f" ± {format_value(m, seed_std, _spec(specs, m))} over {n_seeds} seeds"
+                seed_part = f", ± {format_value(m, seed_std, _spec(specs, m))} over {n_seeds} seeds"
             elif multi_seed:
                 row[f"{m}_seed_std"] = None
+            cell = "—" if mean is None else (f"{format_value(m, mean, _spec(specs, m))} ± "
+                                              f"{format_value(m, std, _spec(specs, m))}"
+                                              f"{seed_part} (r {rank:.1f})")
             if len(finite) < n:
                 cell += f" [{n - len(finite)} n/a]"
             frow[m] = cell

@@ -97,7 +97,7 @@ def test_family_summary_gives_spread_over_shapes_and_over_seeds(tmp_path):
     assert row["Err_rank"] == pytest.approx(1.5)
     assert csv.loc["PLAIN", "Err_rank"] == pytest.approx(1.5)
     text = (tmp_path / "summary_toy.md").read_text()
-    assert "4.00 ± 2.00 (r 1.5) ± 2.16 over 3 seeds" in text
+    assert "4.00 ± 2.00, ± 2.16 over 3 seeds (r 1.5)" in text
     assert "over the seeds of the mean over the variants" in text
 
 
