@@ -198,7 +198,8 @@ def test_every_experiment_composes(experiment):
     register_plugin_configs()
     with initialize_config_module("lfdbench.conf", version_base="1.3"):
         cfg = compose("config", overrides=[f"+experiment={experiment}"], return_hydra_config=True)
-    assert cfg.name == experiment.removesuffix("_vfp")
+    # a companion grid writes into its main experiment's folder (iiwa_fig6_vfp, lasa_modern_unseeded)
+    assert cfg.name == experiment.removesuffix("_vfp").removesuffix("_unseeded")
 
 
 def test_config_groups_mirror_the_registry(toy_plugin):
