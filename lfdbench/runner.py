@@ -269,6 +269,7 @@ def _run_locked(spec: JobSpec, job_cfg: dict, job_dir: Path, on_stage) -> dict:
     if timeout <= 0:
         return execute_job(spec, job_dir, on_stage=on_stage)
 
+    _import_before_fork(spec, job_cfg)
     ctx = mp.get_context("fork")
     reader, writer = ctx.Pipe(duplex=False)
     # fork: on_stage reaches the child as it is (it reports through a file, see lfdbench.progress)
@@ -313,6 +314,60 @@ def _run_locked(spec: JobSpec, job_cfg: dict, job_dir: Path, on_stage) -> dict:
                else f"worker process exited with code {code} without a record")
         return _write_failure(spec, job_dir, "crashed", why, started)
     return record
+
+
+def _import_before_fork(spec: JobSpec, job_cfg: dict):
+    """Import, in this long-lived process, what every forked job would otherwise import again.
+
+    A sweep worker forks one child per job; what the child imports dies with it, so the
+    job's plugins, matplotlib (figures), the record schema's validator and the package
+    versions of the run record would be loaded anew by every job (0.4-0.95 s each).
+    Loaded here once, each child inherits them. Nothing here may fail a job: whatever
+    goes wrong is met, and recorded, by the job itself.
+    """
+    from .records import _validator
+
+    for kind, name in (("method", spec.method_name), ("task", spec.task_name)):
+        try:
+            registry.get_class(kind, name)
+        except Exception:
+            pass
+    try:
+        environment_info()
+        _validator()
+        if job_cfg.get("figures", True):
+            # pyplot too: a task's figures may use it (its import does not pick a backend)
+            import matplotlib.backends.backend_agg  # noqa: F401
+            import matplotlib.figure  # noqa: F401
+            import matplotlib.patches  # noqa: F401
+            import matplotlib.pyplot  # noqa: F401
+
+            _draw_once()
+    except Exception:
+        pass
+
+
+_drawn = []
+
+
+def _draw_once():
+    """Render one tiny figure with text, once per process: the fonts and the text layout
+    caches a job's first figure would load (about 0.5 s) are then inherited by every job."""
+    if _drawn:
+        return
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(1, 1))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot([0, 1], [0, 1], label="x")
+    ax.set_title("warm-up", fontsize=8)
+    ax.legend(fontsize=8)
+    fig.savefig(io.BytesIO(), format="png", dpi=20, bbox_inches="tight")
+    _drawn.append(True)
 
 
 def _child(spec: JobSpec, job_dir: str, parent_pid: int, conn, on_stage=None):
