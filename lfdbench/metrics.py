@@ -52,19 +52,80 @@ def dtw_distance(a: np.ndarray, b: np.ndarray, max_dist: float | None = None) ->
 def min_dtw_distance(a: np.ndarray, refs) -> float:
     """Smallest :func:`dtw_distance` from ``a`` to any of ``refs``.
 
-    Exact: each later reference is abandoned once it cannot beat the best so far
-    (dtaidistance's ``max_dist``); that saves the most when the references differ a
-    lot, and little on a 30 T rollout that never reaches the goal.
+    Exact. The references are taken in the order of a lower bound on their DTW
+    distance (:func:`dtw_lower_bound`); a reference whose bound already exceeds the
+    best distance so far is not computed, and one that is computed is abandoned
+    once it cannot beat it (dtaidistance's ``max_dist``). On a 30 T grid rollout
+    that never reaches the goal (tens of thousands of samples) this leaves about
+    one full DTW of the seven.
 
     Parameters
     ----------
     a : ndarray, shape (n_a, n_dims)
     refs : sequence of ndarray, each (n_b, n_dims)
     """
+    a = np.asarray(a, float)
+    refs = [np.asarray(b, float) for b in refs]
+    bounds = dtw_lower_bound(a, refs) if len(refs) > 1 else np.zeros(len(refs))
     best = np.inf
-    for b in refs:
-        best = min(best, dtw_distance(a, b, max_dist=best))
+    for k in np.argsort(bounds, kind="stable"):
+        # the bound and dtaidistance's sum round differently: keep a margin far above both
+        # rounding errors (relative ~n * 1e-16) so no reference that could win is skipped
+        if bounds[k] > best * (1.0 + _BOUND_MARGIN):
+            break  # this and every later reference's distance exceed the best
+        best = min(best, dtw_distance(a, refs[k], max_dist=best))
     return float(best)
+
+
+#: relative slack of the DTW lower bound against rounding (see :func:`min_dtw_distance`)
+_BOUND_MARGIN = 1e-9
+#: samples of ``a`` summarised by one nearest-neighbour query in :func:`dtw_lower_bound`
+_BOUND_BLOCK = 16
+
+
+def dtw_lower_bound(a: np.ndarray, refs) -> np.ndarray:
+    """A lower bound on :func:`dtw_distance` from ``a`` to each of ``refs``.
+
+    Every sample of either path lies on the warping path at least once, at a cost
+    no lower than its distance to the nearest sample of the other path, so
+    ``DTW(a, b) >= sum_i min_j |a_i - b_j|`` and ``>= sum_j min_i |a_i - b_j|``; the
+    bound is the larger of the two. The first sum is itself bounded from below
+    through blocks of consecutive samples of ``a`` (a rollout's samples are close
+    together): by the triangle inequality ``min_j |a_i - b_j| >= min_j |c - b_j| -
+    |a_i - c|`` for the block's first sample ``c``, so one nearest-neighbour query
+    serves the whole block.
+
+    Parameters
+    ----------
+    a : ndarray, shape (n_a, n_dims)
+    refs : sequence of ndarray, each (n_b, n_dims)
+
+    Returns
+    -------
+    ndarray, shape (len(refs),)
+    """
+    from scipy.spatial import cKDTree
+
+    a = np.asarray(a, float)
+    n_a = len(a)
+    if n_a == 0:
+        return np.zeros(len(refs))
+    heads = np.arange(0, n_a, _BOUND_BLOCK)
+    block_of = np.arange(n_a) // _BOUND_BLOCK
+    # |a_i - c| for the first sample c of each sample's block
+    to_head = np.linalg.norm(a - a[heads][block_of], axis=1)
+    tree_a = cKDTree(a)
+    out = np.empty(len(refs))
+    for k, b in enumerate(refs):
+        b = np.asarray(b, float)
+        if len(b) == 0 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            out[k] = 0.0
+            continue
+        head_nn = cKDTree(b).query(a[heads])[0]
+        from_a = np.maximum(head_nn[block_of] - to_head, 0.0).sum()
+        from_b = tree_a.query(b)[0].sum()
+        out[k] = max(from_a, from_b)
+    return out
 
 
 def normalised_dtw(rollout: np.ndarray, demo: np.ndarray) -> float:
@@ -89,7 +150,10 @@ def discrete_frechet_batch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     The coupling recursion
     ``c[i, j] = max(d[i, j], min(c[i-1, j], c[i-1, j-1], c[i, j-1]))`` is
     vectorised along anti-diagonals ``i + j = s`` (only the last two kept) and
-    across the k pairs.
+    across the k pairs. Each diagonal is stored at full length ``n_a`` (indexed by
+    ``i``, one slot in front for ``i = -1``) with ``inf`` outside the matrix, so a
+    diagonal costs a few whole-array operations and no index bookkeeping; only
+    ``min`` and ``max`` act on the distances, so the result is exact.
 
     Parameters
     ----------
@@ -102,29 +166,28 @@ def discrete_frechet_batch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """
     A = np.asarray(A, float)
     B = np.asarray(B, float)
-    n, m = A.shape[1], B.shape[1]
-    prev2 = prev = None
-    lo_prev2 = lo_prev = 0
+    k, n, m = A.shape[0], A.shape[1], B.shape[1]
+    B_rev = np.ascontiguousarray(B[:, ::-1])  # columns s-lo down to s-hi as one slice
+    # slot p of a diagonal holds row i = p - 1; slot 0 (row -1) and rows off the matrix are inf.
+    # Three buffers in turn (diagonals s, s-1, s-2); lo and hi never decrease with s, so a
+    # reused buffer only needs its slots below the new lo reset.
+    bufs = [np.full((k, n + 1), np.inf) for _ in range(3)]
+    best = np.empty((k, n))
     for s in range(n + m - 1):
         lo, hi = max(0, s - m + 1), min(n - 1, s)
-        i = np.arange(lo, hi + 1)
-        d = np.sqrt(((A[:, i] - B[:, s - i]) ** 2).sum(axis=2))  # (k, len(i))
+        cur, prev, prev2 = bufs[s % 3], bufs[(s - 1) % 3], bufs[(s - 2) % 3]
+        b = B_rev[:, m - 1 - s + lo:m - s + hi]  # B[:, s - i] for i = lo..hi
+        d = np.sqrt(((A[:, lo:hi + 1] - b) ** 2).sum(axis=2))  # (k, hi - lo + 1)
+        cur[:, :lo + 1] = np.inf
         if s == 0:
-            cur = d
+            cur[:, 1] = d[:, 0]
         else:
-            best = np.full(d.shape, np.inf)
-            # c[i-1, j] and c[i, j-1] lie on diagonal s-1, at rows i-1 and i
-            for rows in (i - 1, i):
-                ok = (rows >= lo_prev) & (rows < lo_prev + prev.shape[1])
-                best[:, ok] = np.minimum(best[:, ok], prev[:, rows[ok] - lo_prev])
-            if s >= 2:  # c[i-1, j-1] lies on diagonal s-2, at row i-1
-                rows = i - 1
-                ok = (rows >= lo_prev2) & (rows < lo_prev2 + prev2.shape[1])
-                best[:, ok] = np.minimum(best[:, ok], prev2[:, rows[ok] - lo_prev2])
-            cur = np.maximum(d, best)
-        prev2, lo_prev2 = prev, lo_prev
-        prev, lo_prev = cur, lo
-    return prev[:, -1].copy()
+            # c[i-1, j] and c[i, j-1] lie on diagonal s-1 (rows i-1, i); c[i-1, j-1] on s-2
+            w = best[:, :hi + 1 - lo]
+            np.minimum(prev[:, lo:hi + 1], prev[:, lo + 1:hi + 2], out=w)
+            np.minimum(w, prev2[:, lo:hi + 1], out=w)
+            np.maximum(d, w, out=cur[:, lo + 1:hi + 2])
+    return bufs[(n + m - 2) % 3][:, n].copy()
 
 
 def swept_error_area(demo: np.ndarray, rollout: np.ndarray) -> float:

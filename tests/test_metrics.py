@@ -100,3 +100,51 @@ def test_min_dtw_with_early_abandoning_equals_the_plain_minimum():
                 + rng.normal(0, 5, 2) for _ in range(rng.integers(1, 8))]
         plain = min(dtw_distance(a, b) for b in refs)
         assert min_dtw_distance(a, refs) == pytest.approx(plain, rel=1e-12)
+
+
+def test_frechet_batch_equals_the_recursion_exactly_on_batches_with_ties():
+    """Batches of unequal-length pairs, 1-3 dims, rounded coordinates (many equal distances):
+    only min and max act on the distances, so every entry is the oracle's exactly."""
+    from lfdbench.metrics import discrete_frechet_batch
+
+    rng = np.random.default_rng(11)
+    for trial in range(80):
+        k, n, m, d = (int(rng.integers(1, 4)), int(rng.integers(1, 25)),
+                      int(rng.integers(1, 25)), int(rng.integers(1, 4)))
+        A, B = rng.normal(size=(k, n, d)), rng.normal(size=(k, m, d))
+        if trial % 2:
+            A, B = np.round(A, 1), np.round(B, 1)
+        got = discrete_frechet_batch(A, B)
+        assert got.shape == (k,)
+        for r in range(k):
+            expected = _frechet_brute(A[r], B[r])
+            assert got[r] == expected, (trial, r, got[r], expected)
+
+
+def test_dtw_lower_bound_never_exceeds_the_distance():
+    from lfdbench.metrics import dtw_lower_bound
+
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        a = np.cumsum(rng.standard_normal((int(rng.integers(1, 400)), 2)), axis=0)
+        refs = [np.cumsum(rng.standard_normal((int(rng.integers(1, 150)), 2)), axis=0)
+                + rng.normal(0, 10, 2) for _ in range(4)]
+        bounds = dtw_lower_bound(a, refs)
+        for b, bound in zip(refs, bounds):
+            assert 0 <= bound <= dtw_distance(a, b) * (1 + 1e-12)
+
+
+def test_min_dtw_with_a_long_parked_path_equals_the_plain_minimum():
+    """A path that parks at a point far from most references (as a 30 T grid rollout does):
+    the bound skips references, and the minimum is still the plain one, bit for bit."""
+    from lfdbench.metrics import min_dtw_distance
+
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        head = np.cumsum(rng.standard_normal((50, 2)), axis=0)
+        park = head[-1] + 1e-3 * rng.standard_normal((3000, 2))
+        a = np.vstack([head, park])
+        refs = [np.cumsum(rng.standard_normal((int(rng.integers(20, 120)), 2)), axis=0)
+                + rng.normal(0, 20, 2) for _ in range(7)]
+        plain = min(dtw_distance(a, b) for b in refs)
+        assert min_dtw_distance(a, refs) == plain
