@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
-from scipy.sparse import block_diag
+from scipy.sparse import block_diag, bsr_matrix
 
 from .errors import ConfigError
 
@@ -166,7 +166,8 @@ def finalize_trajectory(t: np.ndarray, x: np.ndarray, xdot: np.ndarray, *, goal=
 
 def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np.ndarray, *,
                     goal=None, goal_radius: float | None = None, bound: float | None = None,
-                    settings: IntegratorSettings | None = None) -> list[Trajectory]:
+                    settings: IntegratorSettings | None = None,
+                    jac: Callable[[np.ndarray], np.ndarray] | None = None) -> list[Trajectory]:
     """Integrate x' = f(x) from a batch of starts.
 
     The solver is stepped by hand (scipy's ``OdeSolver`` interface) on the whole
@@ -193,6 +194,11 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
     bound : float, optional
         A start whose norm exceeds it is stopped and marked ``"diverged"``.
     settings : IntegratorSettings, optional
+    jac : callable, optional
+        Maps states, shape (n_points, n_dims), to the Jacobians of ``f`` there, shape
+        (n_points, n_dims, n_dims). The implicit solvers (BDF, Radau) then use it instead of
+        finite differences of ``f`` (whose evaluations count toward the budgets; the
+        Jacobian's do not). Without it, nothing changes.
 
     Returns
     -------
@@ -230,7 +236,7 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
             break
         rows = np.flatnonzero(st.active & ~stiff)
         gave_up = _run_group(f, st, rows, t[a], st.xs[rows, a], b, settings.method,
-                             settings.max_evals, settings.rtol, settings.atol)
+                             settings.max_evals, settings.rtol, settings.atol, jac)
         handover = []
         for i, t_at, y_at, msg in gave_up:
             if fb_method is None:
@@ -247,7 +253,7 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
             fallbacks[rows_fb] += 1
             for i, t_at, y_at, msg in _run_group(
                     f, st, np.asarray(rows_fb), t0, y0, b, fb_method, settings.fallback_max_evals,
-                    settings.rtol * fb_tol, settings.atol * fb_tol):
+                    settings.rtol * fb_tol, settings.atol * fb_tol, jac):
                 st.stop(i, "solver_failed", t_at, y_at,
                         f"{msg} ({fb_method}, after the adaptive {settings.method} stalled)")
 
@@ -369,9 +375,26 @@ class _State:
 _SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Radau, "BDF": BDF,
             "LSODA": LSODA}
 _IMPLICIT = ("BDF", "Radau", "LSODA")
+#: implicit solvers that take a Jacobian as a sparse matrix (LSODA only dense ones)
+_SPARSE_JAC = ("BDF", "Radau")
 
 
-def _march(f, st, rows, t0, y0, b, method, budget, rtol, atol):
+def _block_jacobian(jac, k, n_dims):
+    """The batch's Jacobian for scipy from per-state Jacobians: one dense block for a single
+    start, a block-diagonal sparse matrix for several (the starts do not interact). A row
+    whose Jacobian is not finite gets zeros, as its velocity is frozen (see ``rhs``)."""
+    def batch_jac(_t, y):
+        with np.errstate(all="ignore"):
+            J = np.array(jac(y.reshape(k, n_dims)), dtype=float).reshape(k, n_dims, n_dims)
+        J[~np.all(np.isfinite(J), axis=(1, 2))] = 0.0
+        if k == 1:
+            return J[0]
+        return bsr_matrix((J, np.arange(k), np.arange(k + 1)),
+                          shape=(k * n_dims, k * n_dims)).tocsc()
+    return batch_jac
+
+
+def _march(f, st, rows, t0, y0, b, method, budget, rtol, atol, jac=None):
     """Step the batch ``rows`` from (t0, y0) to ``t[b]``, recording every accepted step.
 
     Rows that end (goal, bound, non-finite) leave the batch, and the solver goes on
@@ -408,7 +431,9 @@ def _march(f, st, rows, t0, y0, b, method, budget, rtol, atol):
             return V.ravel()
 
         extra = {}
-        if method in _IMPLICIT:
+        if jac is not None and method in _SPARSE_JAC:
+            extra["jac"] = _block_jacobian(jac, k, n_dims)
+        elif method in _IMPLICIT:
             extra["jac_sparsity"] = block_diag([np.ones((n_dims, n_dims))] * k, format="csc")
         if h is not None:
             extra["first_step"] = min(h, t[b] - t_cur)
@@ -448,7 +473,7 @@ def _march(f, st, rows, t0, y0, b, method, budget, rtol, atol):
     return None
 
 
-def _run_group(f, st, rows, t0, y0, b, method, budget, rtol, atol):
+def _run_group(f, st, rows, t0, y0, b, method, budget, rtol, atol, jac=None):
     """:func:`_march` the batch; if it gives up, retry each of its rows alone from the
     point where it gave up, so one bad start cannot take the others down.
 
@@ -456,7 +481,7 @@ def _run_group(f, st, rows, t0, y0, b, method, budget, rtol, atol):
     """
     if len(rows) == 0:
         return []
-    res = _march(f, st, rows, t0, y0, b, method, budget, rtol, atol)
+    res = _march(f, st, rows, t0, y0, b, method, budget, rtol, atol, jac)
     if res is None:
         return []
     rows, t_at, Y, msg = res
@@ -464,7 +489,7 @@ def _run_group(f, st, rows, t0, y0, b, method, budget, rtol, atol):
         return [(rows[0], t_at, Y[0], msg)]
     out = []
     for r, y in zip(rows, Y):
-        res = _march(f, st, [r], t_at, y[None], b, method, budget, rtol, atol)
+        res = _march(f, st, [r], t_at, y[None], b, method, budget, rtol, atol, jac)
         if res is not None:
             out.append((res[0][0], res[1], res[2][0], res[3]))
     return out

@@ -145,7 +145,13 @@ class Method(Parametrised, abc.ABC):
 
         self._check_fitted()
         return integrate_field(self.predict, x0, t, goal=goal, goal_radius=goal_radius,
-                               bound=bound, settings=integrator)
+                               bound=bound, settings=integrator,
+                               jac=self.jacobian if callable(self.jacobian) else None)
+
+    #: optional: a method whose field has an analytic Jacobian defines
+    #: ``jacobian(X) -> ndarray (n_points, n_dims, n_dims)``; :meth:`rollout` hands it to the
+    #: integrator, whose implicit (stiff) fallback then needs no finite differences
+    jacobian = None
 
     def skip(self, task) -> tuple[bool, str | None]:
         """Whether to skip ``task``, and why (benchopt's hook)."""

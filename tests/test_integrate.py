@@ -121,3 +121,35 @@ def test_harness_integrator_moves_the_angle_numbers_by_less_than_0_1_mm():
                    "GridDistanceToGoal", "FrechetDistance"):
         assert abs(ours[metric] - tight[metric]) < 0.1, metric
         assert abs(ours[metric] - paper[metric]) < 0.1, metric
+
+
+@pytest.mark.parametrize("fallback", ["bdf", "radau"])
+def test_an_analytic_jacobian_serves_the_stiff_fallback(fallback):
+    """The optional ``jac`` hook: the implicit fallback uses it (one start: a dense block;
+    several: block-diagonal) and reaches the same solution as with finite differences."""
+    def f(X):
+        return np.column_stack([-X[:, 0], -1e6 * (X[:, 1] - np.sin(X[:, 0]))])
+
+    calls = []
+
+    def jac(X):
+        calls.append(len(X))
+        J = np.zeros((len(X), 2, 2))
+        J[:, 0, 0] = -1.0
+        J[:, 1, 0] = 1e6 * np.cos(X[:, 0])
+        J[:, 1, 1] = -1e6
+        return J
+
+    starts = np.array([[1.0, 0.0], [0.5, 2.0], [0.2, -1.0]])
+    t = np.linspace(0, 2, 51)
+    settings = IntegratorSettings(fallback=fallback)
+    plain = integrate_field(f, starts, t, settings=settings)
+    with_jac = integrate_field(f, starts, t, settings=settings, jac=jac)
+    assert calls and set(calls) <= {1, 2, 3}
+    for a, b in zip(plain, with_jac):
+        assert a.status == b.status == "horizon" and len(b.t) == len(t)
+        assert b.info["fallback_windows"] >= 1
+        np.testing.assert_allclose(b.x, a.x, rtol=1e-5, atol=1e-6)
+    # a non-finite Jacobian row is zeroed, not passed to the solver
+    bad = integrate_field(f, starts[:1], t, settings=settings, jac=lambda X: np.full((len(X), 2, 2), np.nan))
+    assert bad[0].status in ("horizon", "solver_failed") and np.all(np.isfinite(bad[0].x))
