@@ -1,5 +1,5 @@
 # @package _global_
-# All 30 LASA shapes by every registered method, two parallel workers.
+# All 30 LASA shapes by the five methods of the seed paper's comparison, two parallel workers.
 defaults:
   - override /task: lasa
   - override /hydra/launcher: local_parallel
@@ -10,5 +10,5 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      method: glob(*)
+      method: vfp,cvfp,dmp,seds,clfdm
       task.shape: Angle,BendedLine,CShape,DoubleBendedLine,GShape,JShape,JShape_2,Khamesh,LShape,Leaf_1,Leaf_2,Line,Multi_Models_1,Multi_Models_2,Multi_Models_3,Multi_Models_4,NShape,PShape,RShape,Saeghe,Sharpc,Sine,Snake,Spoon,Sshape,Trapezoid,WShape,Worm,Zshape,heee
