@@ -41,6 +41,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SLICE = ["Angle", "RShape", "Saeghe", "Sharpc", "Sshape"]
 METHODS = ["vfp", "cvfp", "dmp", "seds", "clfdm"]
+#: job-seconds of lasa_all on main as issue #15 measured them (2 workers, 8.6 min wall)
+ISSUE_JOB_SECONDS = 972.0
 STAGES = ["load", "fit", "rollouts", "metrics", "figures_records"]  # child CPU per stage
 
 
@@ -193,6 +195,7 @@ def cmd_compare(args) -> int:
         f"{(ma.get('git') or {}).get('commit', '?')[:10]}"
         f"{' (with uncommitted changes)' if (ma.get('git') or {}).get('dirty') else ''}.",
         "",
+        *([args.note, ""] if args.note else []),
         "## Summed child CPU seconds by stage",
         "",
         "| stage | before s | after s | after / before |",
@@ -216,18 +219,20 @@ def cmd_compare(args) -> int:
                      f"{statistics.median(r['cpu'] for r in pb):.2f} | "
                      f"{statistics.median(r['cpu'] for r in pa):.2f} | "
                      f"{sum(s for s, _ in same)}/{sum(n for _, n in same)} |")
+    overall = _sum(a_list, "cpu") / _sum(b_list, "cpu")
     committed = _committed_job_seconds()
     projected = sum(committed.get(m, 0.0) * ratios.get(m, 1.0) for m in committed)
     total = sum(committed.values())
     lines += [
         "", "## Projected lasa_all wall on 2 cores", "",
-        f"The committed `results/lasa_all` records sum to {total:.0f} job-seconds (their own "
-        "load; issue #15 measured 972). Scaled per method by the ratios above: "
-        f"{projected:.0f} job-seconds, so about **{projected / 2 / 60:.1f} min** wall with 2 "
-        f"workers (issue #15's 972 s scaled by the slice's overall ratio "
-        f"{_sum(a_list, 'cpu') / _sum(b_list, 'cpu'):.2f}: "
-        f"{972 * _sum(a_list, 'cpu') / _sum(b_list, 'cpu') / 2 / 60:.1f} min). A projection "
-        "from a 5-shape slice on a shared machine: the lead reruns the full sweep on a quiet "
+        f"Issue #15 measured {ISSUE_JOB_SECONDS:.0f} job-seconds for the 150 jobs on main; scaled by "
+        f"the slice's overall CPU ratio {overall:.2f}: {ISSUE_JOB_SECONDS * overall:.0f} "
+        f"job-seconds, so about **{ISSUE_JOB_SECONDS * overall / 2 / 60:.1f} min** wall with 2 "
+        f"workers (target 4 min). The committed `results/lasa_all` records sum to {total:.0f} "
+        "job-seconds (wall per job while other work shared the cores, so inflated); scaled per "
+        f"method by the ratios above: {projected:.0f}, i.e. {projected / 2 / 60:.1f} min. A "
+        "projection from a 5-shape slice (heavier than the average shape) on a shared machine: "
+        "the lead reruns the full sweep on a quiet "
         "one for the real figure.",
         "",
         "Metrics identical: equal values (wall-clock metrics left out) between the before and "
@@ -260,6 +265,7 @@ def main(argv=None) -> int:
     cmp_.add_argument("before")
     cmp_.add_argument("after")
     cmp_.add_argument("--out", default=str(REPO / "results" / "benchmarks"))
+    cmp_.add_argument("--note", default="", help="a sentence for the head of the page")
     args = parser.parse_args(argv)
     return cmd_run(args) if args.cmd == "run" else cmd_compare(args)
 
