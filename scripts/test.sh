@@ -6,7 +6,7 @@
 # started it; elsewhere those tests skip.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m pip install --quiet -e '.[test]'
+python3 -m pip install --quiet -e '.[test,neural]'
 if bash scripts/slurm_local.sh status >/dev/null 2>&1; then
     echo "local SLURM already up: tests/test_slurm.py uses it"
 elif { [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null; } || command -v slurmctld >/dev/null; then
