@@ -175,7 +175,7 @@ def help_text() -> str:
                 cls = info.load()
                 doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
             except LfdBenchError as exc:
-                doc = f"(cannot be loaded: {str(exc).splitlines()[0]})"
+                doc = f"({_load_problem(exc)})"
             where = "" if info.source == "built-in" else f" [{info.source}]"
             lines.append(f"    {name:<12} {doc}{where}")
     lines += [
@@ -192,6 +192,15 @@ def help_text() -> str:
         "  4 a plugin breaks the contract; 5 a fit failed; 6 outputs cannot be written; 130 Ctrl-C",
     ]
     return "\n".join(lines)
+
+
+def _load_problem(exc: Exception) -> str:
+    """Why a listed plugin cannot be loaded, in one line: a missing optional extra says
+    ``unavailable: ...`` with its install command, anything else ``cannot be loaded: ...``."""
+    message = str(exc).splitlines()[0]
+    if "unavailable: " in message:
+        return message[message.index("unavailable: "):]
+    return f"cannot be loaded: {message}"
 
 
 def _report_hydra_error(exc: Exception) -> int:
@@ -334,7 +343,7 @@ def _list() -> int:
                 if kind == "task":
                     licences[name] = getattr(cls, "data_licence", "") or "not stated"
             except LfdBenchError as exc:
-                version, doc, ref = "?", f"cannot be loaded: {exc}", "?"
+                version, doc, ref = "?", _load_problem(exc), "?"
             rows.append((kind, name, version, info.source, ref, doc))
     widths = [max(len(r[i]) for r in rows + [("kind", "name", "version", "source", "reference", "")])
               for i in range(5)]

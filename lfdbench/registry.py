@@ -11,7 +11,10 @@ a family (``methods/polyfield/`` registers ``vfp`` and ``cvfp``).
 Third-party packages register theirs under the entry-point groups
 ``lfdbench.methods`` and ``lfdbench.tasks`` (``name = "pkg.mod:Class"``) and
 are imported only when asked for. A provider that fails to import is listed
-with its reason (``lfdbench list``), never fatal to the others.
+with its reason (``lfdbench list``), never fatal to the others. When the
+module it misses is a requirement of one of its distribution's optional extras
+(``Requires-Dist: name; extra == "x"``), it is listed as unavailable with the
+command that installs that extra (:func:`missing_extra_hint`).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import difflib
 import importlib
 import inspect
 import pkgutil
+import re
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import metadata
@@ -41,6 +45,7 @@ class PluginInfo:
     source: str  # "built-in" or "entry point (dist x.y)"
     cls: type | None = None
     error: str | None = None  # why the provider could not be imported
+    dist: str | None = None  # the distribution that provides it (for an install hint)
 
     def load(self) -> type:
         """The plugin's class (imports an entry point on first use)."""
@@ -49,18 +54,53 @@ class PluginInfo:
                                 f"imported: {self.error}")
         if self.cls is not None:
             return self.cls
-        return _load_entry_point(self.kind, self.name, self.target)
+        return _load_entry_point(self.kind, self.name, self.target, self.dist)
+
+
+def _normalise(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def missing_extra_hint(exc: BaseException, dist: str | None) -> str | None:
+    """``"unavailable: needs ... (pip install 'dist[extra]')"`` if ``exc`` is a missing module
+    that distribution ``dist`` lists under an optional extra, else None.
+
+    The missing module's top-level name is matched against the names of the
+    extra's requirements (``-``, ``_`` and ``.`` alike, case-insensitive): a
+    missing module is not installed, so no installed metadata maps it.
+    """
+    if not isinstance(exc, ModuleNotFoundError) or not exc.name or not dist:
+        return None
+    top = exc.name.split(".")[0]
+    try:
+        requires = metadata.requires(dist) or []
+    except metadata.PackageNotFoundError:
+        return None
+    wanted = {_normalise(top)}
+    for requirement in requires:
+        match = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*).*;.*\bextra\s*==\s*['\"]([^'\"]+)['\"]",
+                         requirement)
+        if match and _normalise(match.group(1)) in wanted:
+            extra = match.group(2)
+            return (f"unavailable: needs the optional extra {extra!r} (No module named "
+                    f"{top!r}); install it with: pip install '{dist}[{extra}]'")
+    return None
+
+
+def _import_failure(exc: BaseException, dist: str | None) -> str:
+    """The one-line reason a provider did not import."""
+    return missing_extra_hint(exc, dist) or f"{type(exc).__name__}: {exc}"
 
 
 @lru_cache(maxsize=None)
-def _load_entry_point(kind: str, name: str, target: str) -> type:
+def _load_entry_point(kind: str, name: str, target: str, dist: str | None = None) -> type:
     base = GROUPS[kind][1]
     module_name, _, attr = target.partition(":")
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # an ImportError, or anything a broken module raises
         raise ContractError(f"{kind} plugin {name!r} ({target}) cannot be imported: "
-                            f"{type(exc).__name__}: {exc}") from exc
+                            f"{_import_failure(exc, dist)}") from exc
     cls = getattr(module, attr, None) if attr else None
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise ContractError(f"{target} is not a lfdbench {base.__name__} subclass")
@@ -85,6 +125,11 @@ def _provided_classes(module, base) -> list[type]:
                         f"subclass, or give each its own `name`; found {[c.__name__ for c in own]}")
 
 
+def _own_distribution() -> str:
+    """The distribution that ships the built-in plugins (this package's)."""
+    return __name__.split(".")[0]
+
+
 @lru_cache(maxsize=None)
 def _plugins(kind: str) -> dict[str, PluginInfo]:
     group, base = GROUPS[kind]
@@ -98,7 +143,8 @@ def _plugins(kind: str) -> dict[str, PluginInfo]:
             classes = _provided_classes(importlib.import_module(module_name), base)
         except Exception as exc:
             found[mod.name] = PluginInfo(kind, mod.name, module_name, "built-in",
-                                         error=f"{type(exc).__name__}: {exc}")
+                                         error=_import_failure(exc, _own_distribution()),
+                                         dist=_own_distribution())
             continue
         for cls in classes:
             if cls.name in found:
@@ -110,7 +156,8 @@ def _plugins(kind: str) -> dict[str, PluginInfo]:
         dist = ep.dist.name + " " + ep.dist.version if ep.dist else "unknown distribution"
         if ep.name in found:
             raise ContractError(f"{kind} {ep.name!r} from {dist} clashes with {found[ep.name].source}")
-        found[ep.name] = PluginInfo(kind, ep.name, ep.value, f"entry point ({dist})")
+        found[ep.name] = PluginInfo(kind, ep.name, ep.value, f"entry point ({dist})",
+                                    dist=ep.dist.name if ep.dist else None)
     return dict(sorted(found.items()))
 
 

@@ -19,6 +19,9 @@ from conftest import REPO, run_cli
 
 BUILTIN_METHODS = ["clfdm", "cvfp", "dmp", "seds", "vfp"]
 BUILTIN_TASKS = ["iiwa", "lasa"]
+# the optional extra lfdbench[neural] (their contract: tests/test_neural_methods.py)
+NEURAL_METHODS = ["nnbc", "sdsef", "sdd"]
+PLUGIN_ONLY_LIBRARIES = {"jax", "jaxlib", "optax"}
 
 
 def test_builtin_plugins_are_found_by_convention():
@@ -49,7 +52,8 @@ def test_task_contract(name, label, check):
 def test_core_names_no_plugin_and_imports_none():
     """No module under lfdbench/ imports from methods/ or tasks/ or names a built-in plugin."""
     names = BUILTIN_METHODS + BUILTIN_TASKS + ["polyfield", "gmr", "CVF-P", "VF-P", "SEDS",
-                                               "CLFDM", "DMP", "LASA", "iiwa", "GridDTWD"]
+                                               "CLFDM", "DMP", "LASA", "iiwa", "GridDTWD"] \
+        + NEURAL_METHODS + ["neural", "NN/BC", "SDS-EF", "SDD", "jax", "jaxlib", "optax"]
     offenders = []
     for path in sorted((REPO / "lfdbench").rglob("*.py")):
         tree = ast.parse(path.read_text())
@@ -60,7 +64,11 @@ def test_core_names_no_plugin_and_imports_none():
                 offenders.append(f"{path.name}: imports {node.module}")
             if isinstance(node, ast.Import):
                 offenders += [f"{path.name}: imports {a.name}" for a in node.names
-                              if a.name.startswith(("lfdbench.methods", "lfdbench.tasks"))]
+                              if a.name.startswith(("lfdbench.methods", "lfdbench.tasks"))
+                              or a.name.split(".")[0] in PLUGIN_ONLY_LIBRARIES]
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level and \
+                    node.module.split(".")[0] in PLUGIN_ONLY_LIBRARIES:
+                offenders.append(f"{path.name}: imports {node.module}")
         # code, not prose: string constants and names outside docstrings
         for node in ast.walk(tree):
             if isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.Module, ast.AsyncFunctionDef)):
@@ -138,6 +146,42 @@ def test_a_plugin_that_fails_to_import_is_listed_not_fatal(tmp_path, monkeypatch
     out = run_cli(["method=vfp", "task.shape=Angle", "method.degree=2", "figures=false",
                    "timeout_s=0", f"output_root={tmp_path / 'out'}"], cwd=REPO)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_a_plugin_missing_its_optional_extra_is_listed_unavailable_with_the_install_command(
+        tmp_path):
+    """Generic: the missing module is a requirement of an extra of the plugin's distribution."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "lfdbench_fancy.py").write_text("import lfdbench_toy_missing_dependency\n")
+    info = site / "lfdbench_fancy-0.2.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: lfdbench-fancy\nVersion: 0.2\nProvides-Extra: gpu\n"
+        "Requires-Dist: lfdbench-toy-missing-dependency>=1; extra == \"gpu\"\n")
+    (info / "entry_points.txt").write_text("[lfdbench.methods]\nfancy = lfdbench_fancy:Fancy\n")
+    out = run_cli(["list"], cwd=REPO, env={"PYTHONPATH": str(site)})
+    assert out.returncode == 0, out.stderr
+    line = next(l for l in out.stdout.splitlines() if l.split()[1:2] == ["fancy"])
+    assert "unavailable" in line and "pip install 'lfdbench-fancy[gpu]'" in line, line
+    # a module no extra lists stays a plain import failure
+    (site / "lfdbench_fancy.py").write_text("import lfdbench_nobody_requires_this\n")
+    out = run_cli(["list"], cwd=REPO, env={"PYTHONPATH": str(site)})
+    line = next(l for l in out.stdout.splitlines() if l.split()[1:2] == ["fancy"])
+    assert "cannot be loaded" in line and "ModuleNotFoundError" in line, line
+
+
+def test_builtin_neural_plugins_without_their_extra_say_how_to_install_it(tmp_path):
+    """With jax unimportable, methods/neural/ is listed as unavailable, the others still load."""
+    fake = tmp_path / "no_jax" / "jax"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text(
+        "raise ModuleNotFoundError(\"No module named 'jax'\", name='jax')\n")
+    out = run_cli(["list"], cwd=REPO, env={"PYTHONPATH": str(fake.parent)})
+    assert out.returncode == 0, out.stderr
+    line = next(l for l in out.stdout.splitlines() if l.split()[1:2] == ["neural"])
+    assert "unavailable" in line and "pip install 'lfdbench[neural]'" in line, line
+    assert any(l.split()[1:2] == ["cvfp"] for l in out.stdout.splitlines())
 
 
 def test_unknown_names_and_bad_types_are_config_errors():
