@@ -27,11 +27,11 @@ from lfdbench import Interval, Options, Sequence
 
 from .common import ACTIVATIONS, DTYPE, NeuralFieldMethod, adam, init_mlp, mlp, train_full_batch
 
-CITATION = """@misc{abyaneh2024stableimitationpolicy,
-  author       = {Abyaneh, Amin and Sosa Guzm{\\'a}n, Mariana and Lin, Hsiu-Chin},
-  title        = {Globally Stable Neural Imitation Policies},
-  howpublished = {arXiv:2403.04118},
-  year         = {2024}
+CITATION = """@article{abyaneh2024globally,
+  author  = {Abyaneh, Amin and Guzm{\\'a}n, Mariana Sosa and Lin, Hsiu-Chin},
+  title   = {Globally Stable Neural Imitation Policies},
+  journal = {arXiv preprint arXiv:2403.04118},
+  year    = {2024}
 }"""
 
 
@@ -43,7 +43,7 @@ class NNBC(NeuralFieldMethod):
     order = 7
     version = "1"
     reference = ("behaviour cloning of x' = f(x) by an MLP, as the NN baseline of A. Abyaneh et "
-                 "al., 'Globally Stable Neural Imitation Policies', ICRA 2024")
+                 "al., 'Globally Stable Neural Imitation Policies', arXiv:2403.04118, 2024")
     citations = (CITATION,)
 
     param_constraints = {

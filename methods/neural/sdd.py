@@ -30,6 +30,15 @@ largest training distance from the goal) so that these constants, which the
 code uses on states of order one, keep their meaning; alpha is then in 1/s.
 At the goal itself (``grad V = 0``, where the projection is 0/0) the field is
 ``f_hat``'s value times 0: the goal is an equilibrium.
+
+Budget (recorded; each a parameter): every 4th sample of the task's
+demonstrations (~1,000 for four LASA demonstrations) in one full batch, 2,000
+Adam iterations without gradient clipping (the code: 1,000 epochs of batches of
+2,000 on its pendulum data), the iterate of lowest loss kept. The certified rate
+``alpha = 0.01`` 1/s is the code's default and slow on LASA's time scale (a
+demonstration lasts a few seconds): where the nominal field is wrong, off the
+data, a rollout may only crawl down V, so grid rollouts can end the 30 T horizon
+outside the goal ball while V still decreases.
 """
 
 from __future__ import annotations
