@@ -98,15 +98,19 @@ def test_every_setting_moves_the_hash_or_is_declared_execution_only(method, task
 
 def test_an_added_parameter_at_its_declared_default_leaves_the_identity_unchanged():
     cfg = composed("cvfp", "lasa")
-    assert registry.get_class("method", "cvfp").added_params == {"tube_radius": None}
-    assert cfg["method"]["tube_radius"] is None
+    added = {"tube_radius": None, "lyapunov": None, "lyapunov_rate": 0.01}
+    assert registry.get_class("method", "cvfp").added_params == added
+    for key, default in added.items():
+        assert cfg["method"][key] == default
     before = copy.deepcopy(cfg)
-    del before["method"]["tube_radius"]  # a config from before the parameter existed
+    for key in added:
+        del before["method"][key]  # a config from before the parameters existed
     assert runner.job_id(before) == runner.job_id(cfg)
-    for other in (2.0, 0.0):  # 0.0 == None's program in theory, not in the identity
-        tube = copy.deepcopy(cfg)
-        tube["method"]["tube_radius"] = other
-        assert runner.job_hash(tube) != runner.job_hash(cfg)
+    for key, other in (("tube_radius", 2.0), ("tube_radius", 0.0),  # 0.0 == None in theory
+                       ("lyapunov", "identity"), ("lyapunov_rate", 0.1)):
+        changed_cfg = copy.deepcopy(cfg)
+        changed_cfg["method"][key] = other
+        assert runner.job_hash(changed_cfg) != runner.job_hash(cfg)
 
 
 def test_every_committed_record_reproduces_its_id_and_hash():

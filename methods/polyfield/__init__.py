@@ -15,6 +15,8 @@ build on each other:
 - :mod:`.contraction`: the constraint ``-sym(M J_f) - tau M`` and its eigenvalues;
 - :mod:`.tube`: the same constraint on a tube ``|delta| <= r`` around each path piece,
   an SOS condition in ``(u, delta)`` with S-procedure multipliers, and its check;
+- :mod:`.lyapunov`: a fixed quadratic ``V`` decreasing on a region around the data
+  (off the paths: no spurious attractor there), an SOS condition in ``x``, and its check;
 - :mod:`.certificate`: the solver-independent check of a fitted field;
 - :mod:`.estimator`: :class:`VFP` and :class:`CVFP`;
 - :mod:`.plots`: the field plot a run writes as ``field.png``.

@@ -23,7 +23,7 @@ import numpy as np
 from lfdbench import (Boolean, Check, ConfigError, Demonstration, FitFailed, Interval, Mapping,
                       Method, Options, String, validate_demos)
 
-from . import sos, tube
+from . import lyapunov, sos, tube
 from .basis import MonomialBasis
 from .certificate import (RATE_TOLERANCE, TUBE_POINTS_PER_PATH, check_interval_certificate,
                           contraction_certificate)
@@ -124,6 +124,9 @@ class PolynomialVectorField(Method):
             "n_pieces": int(sum(p.n_pieces for p in paths)), "loss_quadrature_nodes": loss.n_nodes}
         self.fit_info_ = info
         grams = None
+        self.decrease_ = self._decrease_setup(demos, scale)
+        if self.decrease_ is not None:
+            info["decrease"] = {k: v for k, v in self.decrease_.items() if k != "form"}
         if self.contracting:
             coef, grams, solve_info = self._solve_sos(basis, scaled, loss, metric,
                                                       (1.0 + self.tau_margin) * tau,
@@ -160,6 +163,26 @@ class PolynomialVectorField(Method):
                             f"certifies rate {cert.get('certified_rate')} < tau = {tau} "
                             f"(max sampled eigenvalue {cert['max_eig_path']:.3g})", info)
         return self
+
+    def _decrease_setup(self, demos, scale: float) -> dict | None:
+        """``V``'s matrix, the region's level and the form of the decrease condition, or None."""
+        choice = getattr(self, "lyapunov", None) if self.contracting else None
+        if choice is None:
+            return None
+        if not self.goal_equilibrium:
+            raise ConfigError("method.lyapunov needs goal_equilibrium: true (V decreases to "
+                              "the goal at the origin, which must be an equilibrium)")
+        n = demos[0].n_dims
+        X = np.vstack([d.x for d in demos]) / scale
+        if choice == "identity":
+            P, estimate = np.eye(n), None
+        else:
+            P, estimate = lyapunov.demonstration_metric(demos, scale)
+        level = lyapunov.region_level(P, X.min(axis=0), X.max(axis=0))
+        rate = float(self.lyapunov_rate)
+        return {"lyapunov": choice, "P": P.tolist(), "level": level, "rate": rate,
+                "box_margin": lyapunov.BOX_MARGIN, "P_estimate": estimate,
+                "form": lyapunov.decrease_form(self.degree, n)}
 
     def _tube_radius(self) -> float | None:
         """The certified tube's radius (data units), or None for the curve program."""
@@ -199,6 +222,15 @@ class PolynomialVectorField(Method):
         program = sos.build_program(P, q, maps, offset, form,
                                     triangle=sos.SVEC_TRIANGLE.get(name, "upper"),
                                     loss_constant=const)
+        decrease = getattr(self, "decrease_", None)
+        if decrease is not None:
+            dform, PV = decrease["form"], np.array(decrease["P"])
+            dmaps, doffset = lyapunov.decrease_maps(basis.exponents, PV, decrease["rate"], dform)
+            program = sos.append_constraint(
+                program, dmaps @ np.kron(T, np.eye(n)), doffset,
+                lyapunov.gram_maps(dform, PV, decrease["level"], program.triangle),
+                dform.block_sizes)
+            form_info["decrease_gram_block_sizes"] = list(dform.block_sizes)
         build_s = time.perf_counter() - t0
         result = sos.solve_program(program, name, self.solver_options, formulation)
         info = {**result.info, "build_s": build_s, "sos_degree": form.degree, **form_info,
@@ -217,21 +249,25 @@ class PolynomialVectorField(Method):
                             "iterations", self.fit_info_)
         coef = T @ result.x[:program.n_coef].reshape(basis.n_terms, n)
         blocks = sos.unpack_grams(program, result.x)
+        self.decrease_grams_ = None
+        if decrease is not None:
+            k = len(decrease["form"].block_sizes)
+            blocks, self.decrease_grams_ = blocks[:-k], blocks[-k:]
         per = len(form.block_sizes)
         grams = [blocks[i:i + per] for i in range(0, len(blocks), per)]
         return coef, grams, info
 
     def certify(self, demos: Sequence[Demonstration], field: PolynomialField | None = None,
-                grams: list | None = None) -> dict:
+                grams: list | None = None, decrease_grams: list | None = None) -> dict:
         """Check the fitted model's contraction independently of the solver.
 
         Parameters
         ----------
         demos : sequence of Demonstration
             The training demonstrations (their raw samples are checked too).
-        field, grams : optional
-            Substitutes for ``field_`` and ``grams_`` (e.g. a perturbed solution,
-            to see the check reject it).
+        field, grams, decrease_grams : optional
+            Substitutes for ``field_``, ``grams_`` and ``decrease_grams_`` (e.g. a
+            perturbed solution, to see the check reject it).
 
         Returns
         -------
@@ -267,7 +303,26 @@ class PolynomialVectorField(Method):
         if radius is not None:
             out["tube_certified"] = self._tube_check(field, out, metric, tau, radius)
             out["verified"] = bool(out["verified"] and out["tube_certified"]["verified"])
+        decrease = getattr(self, "decrease_", None)
+        if decrease is not None:
+            dgrams = self.decrease_grams_ if decrease_grams is None else decrease_grams
+            out["decrease_certified"] = self._decrease_check(field, decrease, dgrams)
+            out["verified"] = bool(out["verified"] and out["decrease_certified"]["verified"])
         return out
+
+    @staticmethod
+    def _decrease_check(field, decrease, grams) -> dict:
+        """The decrease condition's verdict on its region (:mod:`.lyapunov`)."""
+        if grams is None:
+            return {"verified": False, "reason": "no Gram matrices"}
+        scale = field.scale
+
+        def g(X):  # the field in scaled units
+            return field(X * scale) / scale
+
+        return lyapunov.check_decrease_certificate(
+            g, decrease["form"], grams, np.array(decrease["P"]), decrease["level"],
+            decrease["rate"])
 
     def _tube_check(self, field, out, metric, tau, radius) -> dict:
         """The tube's own verdict: its SOS bound, and eigenvalues sampled on random tube points."""
@@ -360,6 +415,16 @@ class PolynomialVectorField(Method):
                 "Chebyshev coefficients; checker: identity on "
                 f"{tube.CHECK_POINTS_PER_PIECE} random tube points + grid per piece, and "
                 f"lambda_max at {4 * tube.CHECK_POINTS_PER_PIECE} random tube points per piece",
+                "lyapunov": "none" if self.lyapunov is None else
+                f"V = x^T P x (P: {self.lyapunov}; scaled units x / L), dV/dt <= "
+                f"-{self.lyapunov_rate} V on {{V <= c}}, c = max V over the corners of the "
+                f"training data's box inflated by {lyapunov.BOX_MARGIN}; SOS: -2 x^T P g - "
+                "eps V = s0 + (c - V) s1, monomial Gram bases without constant, identity on "
+                "monomial coefficients; checker: identity and decrease at "
+                f"{lyapunov.CHECK_POINTS} random region points, Gram eigenvalues" +
+                ("" if self.lyapunov != "demonstrations" else
+                 "; P = argmin mean x^T P xdot / (|x||xdot|) over the training samples, "
+                 "trace P = n, P >= 0.1 I (LPV-DS's P-QLF idea, convex form)"),
                 "certificate_acceptance": f"certified rate >= (1 - {RATE_TOLERANCE}) tau; a "
                                           "solution the solver calls inaccurate (iteration "
                                           "limit) is kept only if it passes this check",
@@ -459,6 +524,15 @@ class CVFP(PolynomialVectorField):
         (data units, mm on LASA): ``-sym(M J_f(x_p(t) + delta)) - tau M`` SOS for
         every ``|delta| <= r`` too (:mod:`.tube`), so contraction is certified on
         a tube of radius r. 0 gives the curve program's fields in the tube form.
+    lyapunov : {None, "identity", "demonstrations"}
+        None (default): no condition off the data. Otherwise ``V(x) = x^T P x``
+        (scaled units, goal at 0) must decrease, ``dV/dt <= -lyapunov_rate V``,
+        on the region ``{V <= c}`` containing the training data's box
+        (:mod:`.lyapunov`; SOS with an S-procedure multiplier): no spurious
+        attractor there. ``P`` is the identity, or the one the demonstrations'
+        velocities decrease most (a small SDP; recorded in the fit info).
+    lyapunov_rate : float
+        ``eps`` of the decrease condition, 1/s.
     """
 
     name = "cvfp"
@@ -477,16 +551,19 @@ class CVFP(PolynomialVectorField):
         "formulation": Options(sos.FORMULATIONS),
         "tau_margin": Interval(float, 0, 1, closed="left"),
         "tube_radius": [None, Interval(float, 0, None)],
+        "lyapunov": [None, Options(("identity", "demonstrations"))],
+        "lyapunov_rate": Interval(float, 0, None, closed="neither"),
     }
     # None is the paper's program, unchanged (tests/test_cvfp_tube.py): records made before
     # the tube existed keep their identity
-    added_params = {"tube_radius": None}
+    added_params = {"tube_radius": None, "lyapunov": None, "lyapunov_rate": 0.01}
 
     def __init__(self, degree: int = 5, tau: float = 1.0, metric: list | None = None,
                  solver: str = "CLARABEL", solver_options: dict | None = None,
                  formulation: str = "auto", path_degree: int = 1, path_pieces: int | None = None,
                  path_tol: float = 0.02, goal_equilibrium: bool = True, ridge: float = 0.0,
-                 tau_margin: float = 0.0, tube_radius: float | None = None):
+                 tau_margin: float = 0.0, tube_radius: float | None = None,
+                 lyapunov: str | None = None, lyapunov_rate: float = 0.01):
         self.degree = degree
         self.tau = tau
         self.metric = metric
@@ -500,3 +577,5 @@ class CVFP(PolynomialVectorField):
         self.ridge = ridge
         self.tau_margin = tau_margin
         self.tube_radius = tube_radius
+        self.lyapunov = lyapunov
+        self.lyapunov_rate = lyapunov_rate

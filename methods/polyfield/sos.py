@@ -289,6 +289,50 @@ def build_program(loss_hessian: np.ndarray, loss_linear: np.ndarray, constraint_
                         triangle=triangle, objective_constant=loss_constant)
 
 
+def append_constraint(program: ConicProgram, maps: np.ndarray, offset: np.ndarray,
+                      gram: tuple[np.ndarray, ...], block_sizes: tuple[int, ...]) -> ConicProgram:
+    """The program with one more SOS constraint ``maps @ x_coef + offset = sum_b G_b svec(Q_b)``.
+
+    Parameters
+    ----------
+    program : ConicProgram
+    maps : ndarray, shape (n_rows, n_coef)
+        Linear map from the program's coefficients to the constrained polynomial's
+        identity coefficients (or values).
+    offset : ndarray, shape (n_rows,)
+    gram : tuple of ndarray, each (n_rows, k_b (k_b + 1) / 2)
+        Maps from each new Gram block's svec (in ``program.triangle``) to the same rows.
+    block_sizes : tuple of int
+        ``k_b``.
+
+    Returns
+    -------
+    ConicProgram
+        The new equalities follow the old ones; the new Gram blocks come last in ``x``
+        and in ``psd_sizes``.
+    """
+    n_coef, n_eq = program.n_coef, program.n_eq
+    n_gram_old = program.n_variables - n_coef
+    G = sp.hstack([sp.csr_matrix(g) for g in gram], format="csr")
+    n_new = G.shape[1]
+    old_eq, old_psd = program.A[:n_eq], program.A[n_eq:]
+    new_eq = sp.hstack([sp.csr_matrix(maps), sp.csr_matrix((len(maps), n_gram_old)), -G],
+                       format="csr")
+    old_eq = sp.hstack([old_eq, sp.csr_matrix((n_eq, n_new))], format="csr")
+    old_psd = sp.hstack([old_psd, sp.csr_matrix((old_psd.shape[0], n_new))], format="csr")
+    new_psd = sp.hstack([sp.csr_matrix((n_new, n_coef + n_gram_old)),
+                         -sp.identity(n_new, format="csr")], format="csr")
+    A = sp.vstack([old_eq, new_eq, old_psd, new_psd], format="csc")
+    b = np.concatenate([program.b[:n_eq], -np.asarray(offset, float), program.b[n_eq:],
+                        np.zeros(n_new)])
+    P = sp.block_diag([program.P, sp.csc_matrix((n_new, n_new))], format="csc")
+    q = np.concatenate([program.q, np.zeros(n_new)])
+    return ConicProgram(P=P, q=q, A=A, b=b, n_eq=n_eq + len(maps),
+                        psd_sizes=list(program.psd_sizes) + list(block_sizes), n_coef=n_coef,
+                        triangle=program.triangle,
+                        objective_constant=program.objective_constant)
+
+
 # -- solving -----------------------------------------------------------------------------------
 @lru_cache(maxsize=1)
 def installed_sdp_solvers() -> tuple[str, ...]:
