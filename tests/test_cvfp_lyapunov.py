@@ -73,7 +73,9 @@ def test_the_decrease_fit_is_verified_by_the_independent_checker(decrease_fit):
     assert cert["verified"] is True
     dc = cert["decrease_certified"]
     assert dc["verified"] and dc["identity_residual_rel"] < 1e-6
-    assert dc["gram_min_eig"] >= -1e-8 and dc["decrease_min"] >= -1e-6
+    assert dc["decrease_min"] >= -1e-6
+    assert dc["certified_rate"] >= (1 - 1e-3) * dc["required_rate"]
+    assert dc["required_rate"] == 0.01 and dc["solved_rate"] > dc["required_rate"]
     record = decrease_fit.fit_info_["decrease"]
     assert record["lyapunov"] == "identity" and record["P"] == [[1.0, 0.0], [0.0, 1.0]]
     # the region holds the data's box: every training sample has V = |x / L|^2 <= c
@@ -98,7 +100,9 @@ def test_an_indefinite_gram_matrix_is_rejected(sshape, decrease_fit):
     grams = [Q.copy() for Q in decrease_fit.decrease_grams_]
     grams[0][0, 0] -= 10.0 * np.abs(grams[0]).max()
     cert = decrease_fit.certify(sshape, decrease_grams=grams)
-    assert cert["verified"] is False and cert["decrease_certified"]["gram_min_eig"] < 0
+    dc = cert["decrease_certified"]
+    assert cert["verified"] is False and dc["gram_min_eig"] < 0
+    assert dc["certified_rate"] < dc["required_rate"]
 
 
 def test_the_demonstration_metric_is_recorded(sshape):

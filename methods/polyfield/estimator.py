@@ -149,6 +149,15 @@ class PolynomialVectorField(Method):
         t_end = time.perf_counter()
         info["times"] = {"setup_s": t_setup - t_start, "solve_s": t_solved - t_setup,
                          "certificate_s": t_end - t_solved, "total_s": t_end - t_start}
+        decrease_check = info["certificate"].get("decrease_certified")
+        if decrease_check is not None and not decrease_check["verified"]:
+            raise FitFailed("certificate_failed",
+                            f"the decrease condition's independent check fails: certified "
+                            f"rate {decrease_check.get('certified_rate')} < lyapunov_rate = "
+                            f"{self.decrease_['rate']} (smallest Gram eigenvalue "
+                            f"{decrease_check.get('gram_min_eig'):.3g}, identity residual "
+                            f"{decrease_check.get('identity_residual_rel', float('nan')):.3g} "
+                            f"relative; solver status {solve_info['status']!r})", info)
         if self.contracting and not info["certificate"]["verified"]:
             cert = info["certificate"]
             if solve_info["status"] != "optimal":
@@ -181,6 +190,7 @@ class PolynomialVectorField(Method):
         level = lyapunov.region_level(P, X.min(axis=0), X.max(axis=0))
         rate = float(self.lyapunov_rate)
         return {"lyapunov": choice, "P": P.tolist(), "level": level, "rate": rate,
+                "solved_rate": (1.0 + lyapunov.RATE_MARGIN) * rate,
                 "box_margin": lyapunov.BOX_MARGIN, "P_estimate": estimate,
                 "form": lyapunov.decrease_form(self.degree, n)}
 
@@ -225,7 +235,8 @@ class PolynomialVectorField(Method):
         decrease = getattr(self, "decrease_", None)
         if decrease is not None:
             dform, PV = decrease["form"], np.array(decrease["P"])
-            dmaps, doffset = lyapunov.decrease_maps(basis.exponents, PV, decrease["rate"], dform)
+            dmaps, doffset = lyapunov.decrease_maps(basis.exponents, PV, decrease["solved_rate"],
+                                                    dform)
             program = sos.append_constraint(
                 program, dmaps @ np.kron(T, np.eye(n)), doffset,
                 lyapunov.gram_maps(dform, PV, decrease["level"], program.triangle),
@@ -322,7 +333,8 @@ class PolynomialVectorField(Method):
 
         return lyapunov.check_decrease_certificate(
             g, decrease["form"], grams, np.array(decrease["P"]), decrease["level"],
-            decrease["rate"])
+            decrease["solved_rate"], required_rate=decrease["rate"],
+            rate_tolerance=RATE_TOLERANCE)
 
     def _tube_check(self, field, out, metric, tau, radius) -> dict:
         """The tube's own verdict: its SOS bound, and eigenvalues sampled on random tube points."""
@@ -417,7 +429,7 @@ class PolynomialVectorField(Method):
                 f"lambda_max at {4 * tube.CHECK_POINTS_PER_PIECE} random tube points per piece",
                 "lyapunov": "none" if self.lyapunov is None else
                 f"V = x^T P x (P: {self.lyapunov}; scaled units x / L), dV/dt <= "
-                f"-{self.lyapunov_rate} V on {{V <= c}}, c = max V over the corners of the "
+                f"-{self.lyapunov_rate} V (solved for (1 + {lyapunov.RATE_MARGIN}) times it) on {{V <= c}}, c = max V over the corners of the "
                 f"training data's box inflated by {lyapunov.BOX_MARGIN}; SOS: -2 x^T P g - "
                 "eps V = s0 + (c - V) s1, monomial Gram bases without constant, identity on "
                 "monomial coefficients; checker: identity and decrease at "

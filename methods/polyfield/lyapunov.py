@@ -45,6 +45,10 @@ from .basis import monomial_exponents
 BOX_MARGIN = 0.05
 #: random points of the region where the checker samples the identity and the decrease
 CHECK_POINTS = 2000
+#: the program asks for rate (1 + this) lyapunov_rate and the check accepts lyapunov_rate: room
+#: for the solver's PSD residuals (Gram eigenvalues ~ -1e-5 at degree 7), which the certified
+#: rate charges against the margin
+RATE_MARGIN = 0.2
 #: entries of the coefficient maps below this are rounding noise
 ZERO = 1e-14
 
@@ -191,39 +195,61 @@ def sos_values(form: DecreaseForm, grams: list[np.ndarray], P: np.ndarray, level
 
 def check_decrease_certificate(g, form: DecreaseForm, grams: list[np.ndarray], P: np.ndarray,
                                level: float, rate: float, *, n_check: int = CHECK_POINTS,
-                               seed: int = 0) -> dict:
+                               seed: int = 0, required_rate: float | None = None,
+                               rate_tolerance: float = 1e-3) -> dict:
     """Check the decrease certificate on ``Omega`` without the solver.
+
+    The certified rate: the bases have no constant term, so on ``Omega`` (where
+    ``|x_i| <= rho = sqrt(c / lambda_min P)``) ``|z_b(x)|^2 <= W_b |x|^2`` with
+    ``W_b = sum_k rho^(2 (deg z_bk - 1))``; with the multipliers in ``[0, c]`` the SOS
+    side is ``>= -delta |x|^2``, ``delta = sum_b max(0, -lambda_min Q_b) W_b max mult_b``,
+    hence ``dV/dt <= -(rate - delta / lambda_min P) V`` wherever the identity holds.
 
     Parameters
     ----------
     g : callable
         The field in scaled units, ``(N, n) -> (N, n)`` (from the model, not the solver).
     form, grams, P, level, rate
-        The form, its Gram matrices ``(k_b, k_b)``, ``V``'s matrix, ``c`` and ``eps``.
+        The form, its Gram matrices ``(k_b, k_b)``, ``V``'s matrix, ``c`` and the ``eps``
+        the program solved for (the identity's).
+    required_rate : float, optional
+        The rate to certify (default ``rate``).
+    rate_tolerance : float
+        Accept a certified rate ``>= (1 - rate_tolerance) required_rate``.
 
     Returns
     -------
     dict
         ``identity_residual_max`` (largest ``|q - SOS side|`` over the points),
         ``identity_residual_rel`` (over the largest ``|q|``), ``gram_min_eig``,
-        ``decrease_min`` (the smallest sampled ``q(x) / V(x)``: ``>= 0`` where
-        ``dV/dt <= -rate V`` holds), ``n_check_points``, ``verified`` (identity
-        residual relative <= 1e-6, Gram eigenvalues >= -1e-8 times their scale,
-        and no sampled point violating the decrease by more than 1e-6 of its scale).
+        ``certified_rate`` (above), ``decrease_min`` (the smallest sampled ``q(x) / V(x)``:
+        ``>= 0`` where ``dV/dt <= -rate V`` holds), ``n_check_points``, ``verified``
+        (identity residual relative <= 1e-6, certified rate accepted, and no sampled
+        point violating the decrease by more than 1e-6 of its scale).
     """
     X = random_region_points(P, level, n_check, seed)
     q = decrease_values(g, P, rate, X)
     residual = np.abs(q - sos_values(form, grams, P, level, X))
     scale = float(np.abs(q).max()) or 1.0
-    gram_min = min(float(np.linalg.eigvalsh(0.5 * (Q + Q.T))[0]) for Q in grams)
-    gram_scale = max(float(np.abs(Q).max()) for Q in grams) or 1.0
+    mins = [float(np.linalg.eigvalsh(0.5 * (Q + Q.T))[0]) for Q in grams]
+    p_min = float(np.linalg.eigvalsh(P)[0])
+    rho2 = level / p_min
+    delta = 0.0
+    for b, lam in enumerate(mins):
+        degrees = form.gram_exponents(b).sum(axis=1)
+        weight = float(np.sum(rho2 ** (degrees - 1)))
+        delta += max(0.0, -lam) * weight * (1.0 if b == 0 else level)
+    certified = rate - delta / p_min
     V = np.einsum("ka,ab,kb->k", X, P, X)
     ratio = q / np.maximum(V, 1e-300)
-    verified = bool(residual.max() <= 1e-6 * scale and gram_min >= -1e-8 * gram_scale
-                    and q.min() >= -1e-6 * scale)
+    required = rate if required_rate is None else required_rate
+    verified = bool(residual.max() <= 1e-6 * scale and
+                    certified >= (1.0 - rate_tolerance) * required and q.min() >= -1e-6 * scale)
     return {"identity_residual_max": float(residual.max()),
             "identity_residual_rel": float(residual.max() / scale),
-            "gram_min_eig": gram_min, "decrease_min": float(ratio.min()),
+            "gram_min_eig": min(mins), "certified_rate": float(certified),
+            "solved_rate": rate, "required_rate": required,
+            "decrease_min": float(ratio.min()),
             "n_check_points": int(len(X)), "verified": verified}
 
 
