@@ -9,6 +9,9 @@ or into the real result tables.
 
 from __future__ import annotations
 
+import importlib
+import importlib.abc
+import importlib.util
 import os
 import subprocess
 import sys
@@ -19,6 +22,56 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PLUGIN_SRC = REPO / "tests" / "plugin_pkg"
 TASK_PLUGIN_SRC = REPO / "tests" / "task_pkg"
+
+
+class _MutantPluginAlias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Under mutmut, ``lfdbench.tasks.X`` / ``lfdbench.methods.X`` are the mutated copies.
+
+    The editable install maps ``lfdbench.tasks`` and ``lfdbench.methods`` to the repo's
+    ``tasks/`` and ``methods/``, so without this the tests would exercise the unmutated
+    plugins and every plugin mutant would survive. mutmut names a mutant by its file's path
+    (``tasks.lasa.task.x_f__mutmut_1``) and its trampoline compares that with the function's
+    ``__module__``, so the copy in ``mutants/`` is imported under its top-level name
+    (``tasks.lasa.task``) and the ``lfdbench.`` name made an alias of that same module object.
+    Test-only: nothing outside the tests' process sees it (subprocesses use the install).
+    """
+
+    ALIASES = {"lfdbench.tasks": "tasks", "lfdbench.methods": "methods"}
+
+    def find_spec(self, fullname, path=None, target=None):
+        for alias, real in self.ALIASES.items():
+            if fullname == alias or fullname.startswith(alias + "."):
+                module = importlib.import_module(real + fullname[len(alias):])
+                return importlib.util.spec_from_loader(fullname, self, is_package=hasattr(
+                    module, "__path__"))
+        return None
+
+    def create_module(self, spec):
+        short = next(real + spec.name[len(alias):] for alias, real in self.ALIASES.items()
+                     if spec.name == alias or spec.name.startswith(alias + "."))
+        module = sys.modules[short]
+        self._own_spec = module.__spec__
+        return module
+
+    def exec_module(self, module):
+        module.__spec__ = self._own_spec  # the import system overwrote it with the alias's
+
+
+def _alias_plugins_to_mutants():
+    """Install :class:`_MutantPluginAlias` when mutmut runs these tests on its copy."""
+    if "MUTANT_UNDER_TEST" not in os.environ:  # set by mutmut in every phase of a run
+        return
+    if REPO.name != "mutants" or not (REPO / "tasks").is_dir():
+        return  # the tests are not mutmut's copy next to its copied plugins
+    if any(isinstance(f, _MutantPluginAlias) or type(f).__name__ == "_MutantPluginAlias"
+           for f in sys.meta_path):
+        return
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+    sys.meta_path.insert(0, _MutantPluginAlias())
+
+
+_alias_plugins_to_mutants()
 
 
 def _clear_plugin_caches():
