@@ -279,3 +279,159 @@ def test_contraction_certificate_of_samples_all_at_the_origin_uses_extent_one():
                                                      required=False)
     assert out["tube_empirical"] == certificate_module.empirical_tube_radius(
         field, path.dense(100), METRIC, 0.15, 1.0)
+
+
+def _sum_squared_field(q=1.0):
+    """f = -x + q g^2 (1, 1, 1) with g = x1 + x2 + x3: J = -I + 2 q g 11^T, so
+    lambda_max(sym J) = -1 + 6 q g for g > 0: at rate 0 a point violates iff g > 1 / (6 q)."""
+    ex = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [2, 0, 0], [0, 2, 0], [0, 0, 2],
+          [1, 1, 0], [1, 0, 1], [0, 1, 1]]
+    C = np.zeros((9, 3))
+    C[:3] = -np.eye(3)
+    C[3:6] = q
+    C[6:] = 2 * q
+    return PolynomialField(np.array(ex), C, 1.0)
+
+
+def test_empirical_tube_in_3d_uses_unit_axis_and_seeded_random_directions():
+    """n > 2: the directions are +-e_i and 2n standard-normal draws (numpy default_rng(seed))
+    scaled to unit length. From the origin, centre + r v violates iff r (v1 + v2 + v3) > 1/6,
+    so the first violating radius is the first grid radius with r max_v sum(v) > 1/6."""
+    field = _sum_squared_field()
+    for seed in (0, 1):
+        rnd = np.random.default_rng(seed).standard_normal((6, 3))
+        dirs = np.vstack([np.eye(3), -np.eye(3), rnd / np.linalg.norm(rnd, axis=1)[:, None]])
+        best = dirs.sum(axis=1).max()
+        radii = TUBE_RADII * 1.0
+        k = int(np.flatnonzero(radii * best > 1.0 / 6.0)[0])
+        out = certificate_module.empirical_tube_radius(field, np.zeros((1, 3)), np.eye(3), 0.0,
+                                                       1.0, seed=seed)
+        assert out["first_violation_radius"] == pytest.approx(radii[k], rel=1e-12)
+        assert out["radius"] == pytest.approx(radii[k - 1], rel=1e-12)
+    # premise: seed 1 draws a direction that beats the axes (sum > 1), seed 0 does not
+    rnd1 = np.random.default_rng(1).standard_normal((6, 3))
+    assert (rnd1 / np.linalg.norm(rnd1, axis=1)[:, None]).sum(axis=1).max() > 1.2
+    default = certificate_module.empirical_tube_radius(field, np.zeros((1, 3)), np.eye(3), 0.0, 1.0)
+    assert default == certificate_module.empirical_tube_radius(field, np.zeros((1, 3)), np.eye(3),
+                                                               0.0, 1.0, seed=0)
+
+
+def test_proposition1_sampled_K_is_seeded_and_rate_zero_gives_no_tube():
+    field = _field(q=2.0, power=3)
+    pts = np.array([[-0.2, 0.0], [0.5, 0.1]])
+    a = certificate_module.proposition1_radius(field, pts, METRIC, 1.0, 1.0)
+    assert a == certificate_module.proposition1_radius(field, pts, METRIC, 1.0, 1.0, seed=0)
+    assert a["epsilon_sampled_K"] != certificate_module.proposition1_radius(
+        field, pts, METRIC, 1.0, 1.0, seed=1)["epsilon_sampled_K"]
+    # rate 0: epsilon = 0 at every margin, so no margin is chosen
+    zero = certificate_module.proposition1_radius(field, pts, METRIC, 0.0, 1.0)
+    assert zero["epsilon"] == 0.0 and zero["box_margin"] is None and zero["K_bound"] is None
+    assert zero["capped"] is False and zero["epsilon_sampled_K"] is None
+
+
+def test_proposition1_box_is_grown_per_axis_from_each_side():
+    """x1 in [-0.6, 0.5] (x2 in [-0.9, 0.8]): the box grown by r has |x1| <= 0.6 + r, so for
+    f1 = -x1 - q x1^3, K(r) = 6 q (0.6 + r) (only x1 enters)."""
+    q, rate = 2.0, 1.0
+    pts = np.array([[-0.6, 0.8], [0.5, -0.9], [0.0, 0.0]])
+    out = certificate_module.proposition1_radius(_field(q=q, power=3), pts, METRIC, rate, 1.0)
+    K = 6.0 * q * (0.6 + TUBE_RADII)
+    eps = rate * 0.25 / (2 * 2 * K)
+    best = int(np.argmax(np.minimum(eps, TUBE_RADII)))
+    assert out["K_bound"] == pytest.approx(K[best], rel=1e-12)
+    assert out["epsilon"] == pytest.approx(min(eps[best], TUBE_RADII[best]), rel=1e-12)
+
+
+def test_contraction_on_the_samples_edge_and_a_positive_sos_bound():
+    """Samples reaching x1 = -0.5 have rate exactly 0: not contracting along the samples. A
+    positive lower bound certifies no more than the rate solved for (min(lower, 0))."""
+    from _polyfield_imports import certificate_module as cm
+
+    path, _ = _path_and_demos()
+    x = np.array([[-0.5, 0.1], [0.0, 0.0]])
+    demo = cm.Demonstration(np.array([0.0, 1.0]), x, np.zeros_like(x), name="d")
+    out = certificate_module.contraction_certificate(
+        _field(q=1.0), [path], [demo], METRIC, 0.3, required=True,
+        sos_check={"lambda_min_lower_bound": [0.02, 0.5]})
+    assert out["min_rate_samples"] == pytest.approx(0.0, abs=1e-15)
+    assert out["contracting_along_samples"] is False
+    assert out["certified_rate"] == 0.3
+
+
+def test_contraction_tube_centres_are_two_per_piece_on_a_path_of_many_pieces():
+    """TUBE_POINTS_PER_PATH // n_pieces points per piece, at least 2 (50 pieces: 2 each)."""
+    from _polyfield_imports import certificate_module as cm
+
+    breaks = np.linspace(0.0, 1.0, 51)
+    a, b = np.array([0.3, -0.2]), np.array([-0.45, 0.1])
+    ends = a[None] + (b - a)[None] * breaks[:, None]  # a straight line cut in 50 pieces
+    coef = np.stack([0.5 * (ends[:-1] + ends[1:]), 0.5 * (ends[1:] - ends[:-1])], axis=1)
+    path = cm.PiecewisePolynomialPath(breaks, coef)
+    _, demo = _path_and_demos()
+    field = _field(q=1.0)
+    out = certificate_module.contraction_certificate(field, [path], [demo], METRIC, 0.3,
+                                                     required=False)
+    assert out["tube_empirical"] == certificate_module.empirical_tube_radius(
+        field, path.dense(2), METRIC, 0.15, 0.5)
+
+
+@pytest.mark.parametrize("tau", [1.0, 2.0])
+def test_verified_at_exactly_the_tolerances(tau):
+    """f = 0 with M = m I: lambda_max(sym(M J) + tau M) = tau m. With m = 1e-3 (tau = 1) or
+    7.5e-4 (tau = 2) that is at most 1e-3 tau, and a certified rate of exactly (1 - 1e-3) tau
+    passes: both limits are inclusive. Rates or eigenvalues beyond them fail."""
+    from _polyfield_imports import certificate_module as cm
+
+    m = 1e-3 if tau == 1.0 else 7.5e-4
+    zero = PolynomialField(np.eye(2, dtype=int), np.zeros((2, 2)), 1.0)
+    path, demo = _path_and_demos()
+    metric = m * np.eye(2)
+    limit = (1.0 - cm.RATE_TOLERANCE) * tau
+    cert = certificate_module.contraction_certificate(
+        zero, [path], [demo], metric, tau, required=True,
+        sos_check={"lambda_min_lower_bound": [0.0]}, sos_tau=limit)
+    assert cert["max_eig_path"] == pytest.approx(tau * m, rel=1e-12)
+    assert cert["certified_rate"] == limit and cert["verified"] is True
+    short = certificate_module.contraction_certificate(
+        zero, [path], [demo], metric, tau, required=True,
+        sos_check={"lambda_min_lower_bound": [0.0]}, sos_tau=0.75 * tau)
+    assert short["verified"] is False
+    over = certificate_module.contraction_certificate(
+        zero, [path], [demo], 2.1 * metric, tau, required=True,
+        sos_check={"lambda_min_lower_bound": [0.0]})
+    assert over["max_eig_path"] > cm.RATE_TOLERANCE * tau and over["verified"] is False
+
+
+def test_proposition1_K_is_the_largest_entrywise_gradient_norm():
+    """f1 = -x1 - x1^2 - 2 x1 x2, f2 = -x2, M = diag(1, 0.25): grad sym(M J)_11 = (-2, -2),
+    grad sym(M J)_12 = (-1, 0) (half of M_11 d(-2 x1)/dx1), the rest 0: K = max(sqrt 8, 1) =
+    sqrt 8 for the bound and (exact central differences of a linear function) the samples."""
+    field = PolynomialField(np.array([[1, 0], [0, 1], [2, 0], [1, 1]]),
+                            np.array([[-1.0, 0.0], [0.0, -1.0], [-1.0, 0.0], [-2.0, 0.0]]), 1.0)
+    out = certificate_module.proposition1_radius(field, np.array([[0.0, 0.0], [0.3, 0.2]]),
+                                                 METRIC, 1.0, 1.0)
+    K = np.sqrt(8.0)
+    assert out["K_bound"] == pytest.approx(K, rel=1e-12)
+    assert out["epsilon"] == pytest.approx(0.25 / (2 * 2 * K), rel=1e-12)
+    assert out["epsilon_sampled_K"] == pytest.approx(0.25 / (2 * 2 * K), rel=1e-6)
+
+
+def test_proposition1_with_K_below_one():
+    """f1 = -x1 - 0.25 x1^2: K = 0.5 (any K > 0 gives a finite epsilon = 0.25 / (4 * 0.5))."""
+    out = certificate_module.proposition1_radius(_field(q=0.25), np.zeros((1, 2)), METRIC, 1.0,
+                                                 1.0)
+    assert out["K_bound"] == pytest.approx(0.5, rel=1e-12)
+    assert out["epsilon"] == pytest.approx(0.125, rel=1e-12)
+    assert out["epsilon_sampled_K"] == pytest.approx(0.125, rel=1e-6)
+
+
+def test_proposition1_sampled_K_of_a_quartic_field_stays_below_the_bound():
+    """f1 = -x1 - x1^4: grad sym(M J)_11 = (-12 x1^2, 0), K(r) = 12 (0.5 + r)^2 on x1 in
+    [-0.5, 0.5] grown by r. The sampled K (central differences at a 1e-6 step; their error
+    here is 4 h^2) lies below the bound and within 10 % of it (2000 uniform points)."""
+    pts = np.array([[-0.5, 0.0], [0.5, 0.1]])
+    out = certificate_module.proposition1_radius(_field(q=1.0, power=4), pts, METRIC, 1.0, 1.0)
+    r = out["box_margin"]
+    assert out["K_bound"] == pytest.approx(12.0 * (0.5 + r) ** 2, rel=1e-12)
+    sampled_K = 0.25 / (2 * 2 * out["epsilon_sampled_K"])
+    assert 0.9 * out["K_bound"] < sampled_K <= out["K_bound"] * (1 + 1e-9)
