@@ -723,3 +723,21 @@ def test_a_time_indexed_method_holds_its_last_velocity():
 
     np.testing.assert_array_equal(LASA._end_velocity(Timed(), traj), [7.0, -7.0])
     np.testing.assert_array_equal(LASA._end_velocity(Decay(), traj), [-3.0, -4.0])
+
+
+@pytest.mark.parametrize("end, ok", [((0.0, 0.0), True), ((4e-7, -5e-7), True),
+                                     ((1e-3, 0.0), False), ((0.5, 0.0), False)])
+def test_every_demonstration_must_end_at_the_goal_within_1e_6(monkeypatch, end, ok):
+    """The protocol's goal is the origin, where every LASA demonstration ends (|x_T| <= 1e-6)."""
+    from lfdbench import LfdBenchError
+
+    d7 = DEMOS[6]
+    x = d7.x.copy()
+    x[-1] = end
+    demos = DEMOS[:6] + [Demonstration(d7.t, x, d7.xdot, name="demo7")]
+    monkeypatch.setattr(lasa_module, "_read_shape", lambda shape: (tuple(demos), "synthetic"))
+    if ok:
+        LASA(shape="Angle").load()
+    else:
+        with pytest.raises(LfdBenchError):
+            LASA(shape="Angle").load()
