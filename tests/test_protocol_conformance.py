@@ -741,3 +741,20 @@ def test_every_demonstration_must_end_at_the_goal_within_1e_6(monkeypatch, end, 
     else:
         with pytest.raises(LfdBenchError):
             LASA(shape="Angle").load()
+
+
+def test_every_rollout_uses_the_integrator_settings_given_to_evaluate(task):
+    """The run's integrator settings (part of the job identity) reach all 30 rollouts: the 7
+    reproductions, the 7 long rollouts and the grid (one batched call)."""
+    from lfdbench import IntegratorSettings
+
+    seen = []
+
+    class Spy(Decay):
+        def rollout(self, x0, t, **kwargs):
+            seen.append(kwargs.get("integrator"))
+            return super().rollout(x0, t, **kwargs)
+
+    settings = IntegratorSettings(method="DOP853", rtol=1e-8, atol=1e-8)
+    task.evaluate({"main": Spy().fit(task.fit_sets()["main"])}, integrator=settings)
+    assert len(seen) == 15 and all(s is settings for s in seen)
