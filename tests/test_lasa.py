@@ -114,3 +114,10 @@ def test_paper_table_settings_cover_each_of_its_methods():
     assert ref.settings == {"cvfp": {"degree": 5, "tau": 1.0, "metric": None},
                             "dmp": {}, "seds": {}, "clfdm": {}}
     assert set(ref.settings) == set(ref.columns)
+
+
+def test_a_suggestion_is_added_only_to_a_bad_shape_name():
+    """validate_params adds "did you mean" only when the shape is what is wrong."""
+    with pytest.raises(ConfigError) as err:
+        LASA(shape="Angle", goal_radius=-1).load()
+    assert "goal_radius" in str(err.value) and "did you mean" not in str(err.value)

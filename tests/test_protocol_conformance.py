@@ -715,8 +715,8 @@ def test_a_time_indexed_method_holds_its_last_velocity():
     (no field) holds its own last velocity sample."""
     from lfdbench import Trajectory
 
-    traj = Trajectory(t=np.array([0.0, 1.0]), x=np.array([[1.0, 2.0], [3.0, 4.0]]),
-                      xdot=np.array([[0.5, 0.5], [7.0, -7.0]]), status="horizon")
+    traj = Trajectory(t=np.array([0.0, 1.0, 2.0]), x=np.array([[1.0, 2.0], [2.0, 2.0], [3.0, 4.0]]),
+                      xdot=np.array([[0.5, 0.5], [1.0, 1.0], [7.0, -7.0]]), status="horizon")
 
     class Timed(Decay):
         time_indexed = True
