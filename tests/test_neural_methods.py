@@ -143,3 +143,36 @@ def test_seed_none_takes_the_jobs_seed(angle):
 @pytest.mark.parametrize("name, label, check", list(iter_checks("method", NEURAL)), ids=check_id)
 def test_neural_method_contract(name, label, check):
     check(name)
+
+
+_FIT_AND_SAVE = """
+import sys, numpy as np
+from lfdbench import registry
+task = registry.make("task", "lasa", {"shape": "Angle"}).load()
+model = registry.make("method", "sdd", dict(hidden=16, lyapunov_hidden=8, n_iter=20,
+                                            subsample=40, seed=0)).fit(task.train_)
+leaves = model.params_["f"] + model.params_["V"]["W"]
+np.savez(sys.argv[1], *[l[k] for l in leaves for k in sorted(l)], *model.params_["V"]["U"])
+print(model.fit_info()["training"]["compilation_cache"])
+"""
+
+
+def test_compilation_cache_loads_the_same_program_in_a_new_process(tmp_path):
+    """The persistent XLA cache: off, then cold (compiled and written), then warm (loaded by
+    a new process, as a forked sweep job loads it): the same parameters bit for bit."""
+    import os
+    import subprocess
+    import sys
+
+    def fit(name, **env):
+        out = subprocess.run([sys.executable, "-c", _FIT_AND_SAVE, str(tmp_path / name)],
+                             env={**os.environ, "LFDBENCH_CACHE": str(tmp_path / "cache"), **env},
+                             capture_output=True, text=True, check=True)
+        with np.load(tmp_path / f"{name}.npz") as saved:
+            return out.stdout.split()[-1], [saved[k] for k in sorted(saved.files)]
+
+    off, cold, warm = fit("off", LFDBENCH_XLA_CACHE="0"), fit("cold"), fit("warm")
+    assert (off[0], cold[0], warm[0]) == ("off", "miss", "hit")
+    assert any((tmp_path / "cache" / "xla").iterdir())
+    for a, b, c in zip(off[1], cold[1], warm[1]):
+        assert np.array_equal(a, b) and np.array_equal(b, c)

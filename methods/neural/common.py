@@ -16,11 +16,24 @@ XLA does not promise the same bits across CPU types, thread counts or
 versions: the CPU backend picks its kernels (and the order of the sums in a
 matrix product or a reduction) for the instruction set it finds, and its
 multi-threaded Eigen kernels split reductions by the number of threads.
+
+Compilation cache: importing this module points JAX's persistent compilation
+cache at ``$LFDBENCH_CACHE/xla`` (default ``~/.cache/lfdbench/xla``), with
+JAX's thresholds (1 s of compile time) lowered to zero so that these small
+programs are kept too: a sweep compiles each program once (the rollout field
+of a method once for every shape and seed; a training program once per shape,
+its seeds then load it), also across the forked job processes, which share
+the folder. A loaded executable is the one the compile wrote, so the numbers
+do not change (``tests/test_neural_methods.py`` checks the parameters bit for bit
+with the cache off, cold and warm). ``LFDBENCH_XLA_CACHE=0`` turns it off. Whether
+the training program came from the cache is recorded in the fit info.
 """
 
 from __future__ import annotations
 
+import os
 import time
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -33,6 +46,44 @@ from lfdbench import (Demonstration, FitFailed, InvalidDemonstrationError, Metho
                       validate_demos)
 
 DTYPE = jnp.float32
+
+
+# -- persistent compilation cache ---------------------------------------------------------
+def compilation_cache_folder() -> Path | None:
+    """Where compiled XLA programs are kept: ``$LFDBENCH_CACHE/xla`` (default
+    ``~/.cache/lfdbench/xla``); ``None`` when ``LFDBENCH_XLA_CACHE=0`` turns the cache off."""
+    if os.environ.get("LFDBENCH_XLA_CACHE", "1").strip().lower() in ("0", "off", "false", "no"):
+        return None
+    root = os.environ.get("LFDBENCH_CACHE") or Path.home() / ".cache" / "lfdbench"
+    return Path(root) / "xla"
+
+
+def _enable_compilation_cache() -> Path | None:
+    folder = compilation_cache_folder()
+    if folder is None:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    # JAX keeps only programs that took >= 1 s to compile; the fields compile in less
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return folder
+
+
+CACHE_FOLDER = _enable_compilation_cache()
+_CACHE_EVENTS = {"/jax/compilation_cache/cache_hits": 0, "/jax/compilation_cache/cache_misses": 0}
+
+
+def _count_cache_event(event: str, **_):
+    if event in _CACHE_EVENTS:
+        _CACHE_EVENTS[event] += 1
+
+
+jax.monitoring.register_event_listener(_count_cache_event)
+
+
+def _cache_counts() -> tuple[int, int]:
+    return (_CACHE_EVENTS["/jax/compilation_cache/cache_hits"],
+            _CACHE_EVENTS["/jax/compilation_cache/cache_misses"])
 
 
 def library_versions() -> dict[str, str]:
@@ -131,7 +182,9 @@ def train_full_batch(loss_fn: Callable, params, data: tuple, *, n_iter: int,
     best_params : pytree like ``params``
     info : dict
         ``n_iter``, ``loss_initial``, ``loss_best``, ``best_iteration``,
-        ``loss_last``, ``n_nonfinite_losses``, ``seconds_compile``, ``seconds_train``.
+        ``loss_last``, ``n_nonfinite_losses``, ``seconds_compile``, ``seconds_train``,
+        ``compilation_cache`` (``"hit"``: the program was loaded from the persistent
+        cache, ``"miss"``: compiled and written to it, ``"off"``).
     """
     n_iter = int(n_iter)
 
@@ -155,15 +208,20 @@ def train_full_batch(loss_fn: Callable, params, data: tuple, *, n_iter: int,
         return carry[2], carry[3], carry[4], losses
 
     start = time.perf_counter()
+    hits, misses = _cache_counts()
     compiled = run.lower(params).compile()
     compile_seconds = time.perf_counter() - start
+    hits, misses = _cache_counts()[0] - hits, _cache_counts()[1] - misses
+    cache = ("off" if CACHE_FOLDER is None else "hit" if hits else "miss" if misses
+             else "not written")
     start = time.perf_counter()
     best_params, best_loss, best_it, losses = compiled(params)
     losses = np.asarray(losses, dtype=float)
     info = {"n_iter": n_iter, "loss_initial": float(losses[0]), "loss_best": float(best_loss),
             "best_iteration": int(best_it), "loss_last": float(losses[-1]),
             "n_nonfinite_losses": int(np.sum(~np.isfinite(losses))),
-            "seconds_compile": compile_seconds, "seconds_train": time.perf_counter() - start}
+            "seconds_compile": compile_seconds, "seconds_train": time.perf_counter() - start,
+            "compilation_cache": cache}
     return best_params, info
 
 
