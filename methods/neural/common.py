@@ -176,6 +176,8 @@ def train_full_batch(loss_fn: Callable, params, data: tuple, *, n_iter: int,
     """Minimise ``loss_fn(params, *data)`` by ``n_iter`` full-batch steps of ``optimizer``.
 
     The whole loop is one compiled ``lax.scan``; the iterate of lowest loss is kept.
+    ``params`` and ``data`` are the program's arguments (not constants folded into it),
+    so shapes with the same sample count and all seeds share one compiled program.
 
     Returns
     -------
@@ -188,7 +190,7 @@ def train_full_batch(loss_fn: Callable, params, data: tuple, *, n_iter: int,
     """
     n_iter = int(n_iter)
 
-    def step(carry, _):
+    def step(carry, _, data):
         params, opt_state, best_params, best_loss, best_it, it = carry
         loss, grads = jax.value_and_grad(loss_fn)(params, *data)
         better = loss < best_loss  # False for a NaN loss: the best iterate stays finite
@@ -200,22 +202,28 @@ def train_full_batch(loss_fn: Callable, params, data: tuple, *, n_iter: int,
         params = optax.apply_updates(params, updates)
         return (params, opt_state, best_params, best_loss, best_it, it + 1), loss
 
+    # the data are arguments, not constants baked into the program: one program then serves
+    # every shape with the same sample count and every seed (the persistent cache's key)
     @jax.jit
-    def run(params):
+    def run(params, data):
+        def step_on(carry, x):
+            return step(carry, x, data)
+
         carry = (params, optimizer.init(params), params, jnp.asarray(jnp.inf, DTYPE),
                  jnp.asarray(-1), jnp.asarray(0))
-        carry, losses = jax.lax.scan(step, carry, None, length=n_iter)
+        carry, losses = jax.lax.scan(step_on, carry, None, length=n_iter)
         return carry[2], carry[3], carry[4], losses
 
+    data = jax.tree_util.tree_map(jnp.asarray, tuple(data))
     start = time.perf_counter()
     hits, misses = _cache_counts()
-    compiled = run.lower(params).compile()
+    compiled = run.lower(params, data).compile()
     compile_seconds = time.perf_counter() - start
     hits, misses = _cache_counts()[0] - hits, _cache_counts()[1] - misses
     cache = ("off" if CACHE_FOLDER is None else "hit" if hits else "miss" if misses
              else "not written")
     start = time.perf_counter()
-    best_params, best_loss, best_it, losses = compiled(params)
+    best_params, best_loss, best_it, losses = compiled(params, data)
     losses = np.asarray(losses, dtype=float)
     info = {"n_iter": n_iter, "loss_initial": float(losses[0]), "loss_best": float(best_loss),
             "best_iteration": int(best_it), "loss_last": float(losses[-1]),
