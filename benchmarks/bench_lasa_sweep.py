@@ -76,12 +76,14 @@ class _RolloutTimer:
             self.cls.rollout = self.orig
 
 
-def run_one(method: str, shape: str, folder: Path) -> dict:
+def run_one(method: str, shape: str, folder: Path, seed: int | None = None) -> dict:
     import lfdbench.api as lb
     from lfdbench import registry
     from lfdbench.runner import JobSpec, run_job
 
-    cfg = lb.job_config(method, "lasa", task_params={"shape": shape}, force=True, figures=True)
+    settings = {} if seed is None else {"seed": seed}
+    cfg = lb.job_config(method, "lasa", task_params={"shape": shape}, force=True, figures=True,
+                        **settings)
     spec = JobSpec.from_config(cfg)
     events = folder / f"{spec.id}.events"
 
@@ -107,7 +109,8 @@ def run_one(method: str, shape: str, folder: Path) -> dict:
                       rollouts=rollouts,
                       metrics=at["figures"]["cpu"] - at["evaluating"]["cpu"] - rollouts,
                       figures_records=cpu - at["figures"]["cpu"])
-    return {"method": method, "shape": shape, "status": rec.get("status"), "wall": wall,
+    return {"method": method, "shape": shape, "seed": seed, "status": rec.get("status"),
+            "wall": wall, "fit_info": (rec.get("method") or {}).get("fit_info"),
             "cpu": cpu, **stages, "values": rec.get("metrics")}
 
 
