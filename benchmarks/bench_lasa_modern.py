@@ -40,7 +40,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_lasa_sweep import STAGES, run_one  # noqa: E402
+from bench_lasa_sweep import STAGES, _same_metrics, run_one  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SLICE = ["Angle", "Sshape", "heee"]
@@ -165,14 +165,20 @@ def cmd_compare(args) -> int:
         "## Median child CPU seconds per job",
         "",
         "| method | before (seed 0) | after, seed 0 | after, seed 1 (cache warm) | jobs in "
-        "lasa_modern | projected job-CPU before s | after s |",
-        "|---|---|---|---|---|---|---|",
+        "lasa_modern | projected job-CPU before s | after s | seed-0 metrics identical |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    seed0 = lambda rows: {(r["method"], r["shape"]): r for r in rows  # noqa: E731
+                          if r.get("seed") in (0, None)}
+    b0, a0 = seed0(before["rows"]), seed0(after["rows"])
     for m in pa:
         b, a = pb.get(m, {}), pa[m]
+        same = [_same_metrics(b0[k]["values"], a0[k]["values"]) for k in a0
+                if k[0] == m and k in b0]
         lines.append(f"| {m} | {_fmt(b.get('median_seed0'))} | {_fmt(a['median_seed0'])} | "
                      f"{_fmt(a['median_later'])} | {a['n_jobs']} | {_fmt(b.get('job_cpu'))} | "
-                     f"{_fmt(a['job_cpu'])} |")
+                     f"{_fmt(a['job_cpu'])} | {sum(x for x, _ in same)}/{sum(n for _, n in same)}"
+                     f"{' (reused)' if m in reused else ''} |")
     lines += [f"| **all** | | | | {sum(p['n_jobs'] for p in pa.values())} | {tb:.0f} | "
               f"{ta:.0f} |", "",
               "## Median child CPU by stage at seed 0 (after)", "",
