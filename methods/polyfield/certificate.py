@@ -71,19 +71,41 @@ def check_interval_certificate(form: IntervalSOSForm, grams: list[list[np.ndarra
         sos_part += w[None, :, None, None] * np.einsum("up,xpaqb,uq->xuab", basis, Qr, basis,
                                                        optimize=True)
         gram_min[:, b] = np.linalg.eigvalsh(Q)[:, 0]
+    weight = form.multiplier_max() * (np.array(form.gram_degrees) + 1)
+    return identity_check_summary(P, sos_part, gram_min, weight)
+
+
+def identity_check_summary(P: np.ndarray, sos_part: np.ndarray, gram_min: np.ndarray,
+                           weight: np.ndarray) -> dict:
+    """What an SOS identity check reports, from the two sides at the check points.
+
+    Parameters
+    ----------
+    P, sos_part : ndarray, shape (n_pieces, n_points, n, n)
+        The matrix polynomial from the model, and the SOS side from the Gram matrices.
+    gram_min : ndarray, shape (n_pieces, n_blocks)
+        The smallest eigenvalue of each Gram block.
+    weight : ndarray, shape (n_blocks,)
+        A bound on each block's basis term over the region (``|Phi_b y|^2 <= w_b |y|^2``).
+
+    Returns
+    -------
+    dict
+        See :func:`check_interval_certificate`.
+    """
+    n_pieces, n_points, n = P.shape[0], P.shape[1], P.shape[-1]
     R = (P - sos_part).reshape(-1, n, n)
     residual = np.abs(np.linalg.eigvalsh(0.5 * (R + R.transpose(0, 2, 1)))).max(axis=1)
-    residual = residual.reshape(n_pieces, len(u)).max(axis=1)
-    weight = form.multiplier_max() * (np.array(form.gram_degrees) + 1)
+    residual = residual.reshape(n_pieces, n_points).max(axis=1)
     lower = np.minimum(gram_min, 0.0) @ weight - residual
-    sampled = np.linalg.eigvalsh(P.reshape(-1, n, n))[:, 0].reshape(n_pieces, len(u)).min(axis=1)
+    sampled = np.linalg.eigvalsh(P.reshape(-1, n, n))[:, 0].reshape(n_pieces, n_points).min(axis=1)
     scale = float(np.abs(P).max()) or 1.0
     return {"identity_residual_max": float(residual.max()),
             "identity_residual_rel": float(residual.max() / scale),
             "gram_min_eig": float(gram_min.min()),
             "lambda_min_lower_bound": lower.tolist(),
             "lambda_min_sampled": sampled.tolist(),
-            "n_check_points": int(len(u))}
+            "n_check_points": int(n_points)}
 
 
 def empirical_tube_radius(field: PolynomialField, centres: np.ndarray, metric: np.ndarray,

@@ -39,6 +39,7 @@ from lfdbench import ConfigError
 
 from . import sos
 from .basis import monomial_exponents
+from .certificate import identity_check_summary
 
 #: largest tensor grid the projection is built on (``(2 m_0 + 1)^(n + 1)`` points)
 MAX_GRID_POINTS = 20000
@@ -226,24 +227,13 @@ def check_tube_certificate(form: TubeSOSForm, grams: list[list[np.ndarray]], pma
     inside = np.sum(form.grid[:, 1:] ** 2, axis=1) <= 1.0
     Z = np.vstack([random_tube_points(form.n, n_check, seed), form.grid[inside]])
     P = np.asarray(pmat_at(Z))
-    n_pieces, n = P.shape[0], form.n
+    n_pieces = P.shape[0]
     if len(grams) != n_pieces:
         raise ValueError(f"{len(grams)} Gram sets for {n_pieces} pieces")
-    R = (P - form.sos_values(grams, Z)).reshape(-1, n, n)
-    residual = np.abs(np.linalg.eigvalsh(0.5 * (R + R.transpose(0, 2, 1)))).max(axis=1)
-    residual = residual.reshape(n_pieces, len(Z)).max(axis=1)
     gram_min = np.array([[np.linalg.eigvalsh(0.5 * (Q + Q.T))[0] for Q in piece]
                          for piece in grams])
     weight = np.array([len(form.gram_exponents(b)) for b in range(len(form.gram_degrees))])
-    lower = np.minimum(gram_min, 0.0) @ weight - residual
-    sampled = np.linalg.eigvalsh(P.reshape(-1, n, n))[:, 0].reshape(n_pieces, len(Z)).min(axis=1)
-    scale = float(np.abs(P).max()) or 1.0
-    return {"identity_residual_max": float(residual.max()),
-            "identity_residual_rel": float(residual.max() / scale),
-            "gram_min_eig": float(gram_min.min()),
-            "lambda_min_lower_bound": lower.tolist(),
-            "lambda_min_sampled": sampled.tolist(),
-            "n_check_points": int(len(Z))}
+    return identity_check_summary(P, form.sos_values(grams, Z), gram_min, weight)
 
 
 def sampled_tube_eigenvalues(field, paths, metric: np.ndarray, rate: float, radius: float, *,
