@@ -26,6 +26,7 @@ from pathlib import Path
 
 
 from lfdbench.records import machine_summary
+from lfdbench import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -142,8 +143,8 @@ def main(argv=None) -> int:
             "repeats": args.repeats, "train": list(task.train),
             "n_samples": int(sum(d.n_steps for d in demos)), "task": task.fingerprint()}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "baselines_fit.md").write_text(to_markdown(rows, meta))
-    (args.out / "baselines_fit.json").write_text(json.dumps({"meta": meta, "results": rows},
+    atomic_write_text(args.out / "baselines_fit.md", to_markdown(rows, meta))
+    atomic_write_text(args.out / "baselines_fit.json", json.dumps({"meta": meta, "results": rows},
                                                             indent=2, default=float))
     print(f"wrote {args.out / 'baselines_fit.md'}")
     return 0

@@ -30,6 +30,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_baselines import machine, method_config  # noqa: E402  (shared with the baselines)
+from lfdbench import atomic_write_text
 
 TARGET_SECONDS = 1.5
 PAPER_SECONDS = 2.8
@@ -192,11 +193,11 @@ def main(argv=None) -> int:
             "repeats": args.repeats, "train": list(task.train), "params": params,
             "task": task.fingerprint()}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "clfdm_fit.md").write_text(to_markdown(res, meta, metrics, sensitivity))
+    atomic_write_text(args.out / "clfdm_fit.md", to_markdown(res, meta, metrics, sensitivity))
     payload = {"meta": meta, "fit": {k: v for k, v in res.items() if k != "model"},
                "fit_info_last": res["model"].fit_info_, "metrics": metrics,
                "sensitivity": sensitivity}
-    (args.out / "clfdm_fit.json").write_text(json.dumps(payload, indent=2, default=float))
+    atomic_write_text(args.out / "clfdm_fit.json", json.dumps(payload, indent=2, default=float))
     print(f"wrote {args.out / 'clfdm_fit.md'}")
     return 0
 

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from lfdbench.records import machine_summary
+from lfdbench import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "results" / "benchmarks"
@@ -318,7 +319,7 @@ def write_markdown(path, rows, paper, dpp, mach, started, load_start, load_end, 
         "(p = 1) keep them smallest, and Clarabel's cost per block grows steeply with its size, "
         "so linear pieces with more of them beat cubic pieces (see the variants).",
     ]
-    path.write_text("\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from lfdbench.records import machine_summary
+from lfdbench import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 TARGETS = {"episode_20s_wall_s": 0.5, "modulation_ms": 5.0, "map_build_s": 180.0, "map_build_gb": 2.0}
@@ -219,8 +220,8 @@ def main(argv=None):
     report["load_average_end"] = load_average()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "iiwa.json").write_text(json.dumps(report, indent=1))
-    (out / "iiwa.md").write_text(markdown(report))
+    atomic_write_text(out / "iiwa.json", json.dumps(report, indent=1))
+    atomic_write_text(out / "iiwa.md", markdown(report))
     print((out / "iiwa.md").read_text())
 
 

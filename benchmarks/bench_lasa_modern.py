@@ -41,6 +41,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_lasa_sweep import STAGES, _same_metrics, run_one  # noqa: E402
+from lfdbench import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 SLICE = ["Angle", "Sshape", "heee"]
@@ -79,7 +80,7 @@ def cmd_run(args) -> int:
             "load_before": load_before, "load_after": os.getloadavg()[0],
             "wall_total": time.perf_counter() - t0, "git": git_commit(), "shapes": shapes,
             "methods": methods, "seeds": seeds, "cache": str(cache)}
-    Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=float))
+    atomic_write_text(Path(args.json), json.dumps({"meta": meta, "rows": rows}, indent=1, default=float))
     print(f"wrote {args.json}")
     return 0
 
@@ -211,8 +212,8 @@ def cmd_compare(args) -> int:
     ]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "lasa_modern_projection.md").write_text("\n".join(lines))
-    (out / "lasa_modern_projection.json").write_text(json.dumps(
+    atomic_write_text(out / "lasa_modern_projection.md", "\n".join(lines))
+    atomic_write_text(out / "lasa_modern_projection.json", json.dumps(
         {"before": before, "after": after, "projection_before": pb, "projection_after": pa},
         indent=1, default=float))
     print("\n".join(lines))

@@ -37,6 +37,7 @@ import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from lfdbench import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 SLICE = ["Angle", "RShape", "Saeghe", "Sharpc", "Sshape"]
@@ -140,7 +141,7 @@ def cmd_run(args) -> int:
             "load_before": load_before, "load_after": os.getloadavg()[0],
             "wall_total": time.perf_counter() - t0, "lfdbench": str(Path(lfd_file).parent),
             "git": git_commit(), "shapes": shapes, "methods": methods}
-    Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=float))
+    atomic_write_text(Path(args.json), json.dumps({"meta": meta, "rows": rows}, indent=1, default=float))
     print(f"wrote {args.json}")
     return 0
 
@@ -244,8 +245,8 @@ def cmd_compare(args) -> int:
     ]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "lasa_sweep.md").write_text("\n".join(lines))
-    (out / "lasa_sweep.json").write_text(json.dumps({"before": before, "after": after,
+    atomic_write_text(out / "lasa_sweep.md", "\n".join(lines))
+    atomic_write_text(out / "lasa_sweep.json", json.dumps({"before": before, "after": after,
                                                      "ratios": ratios,
                                                      "projected_job_seconds": projected},
                                                     indent=1, default=float))

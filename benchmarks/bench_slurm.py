@@ -30,6 +30,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from lfdbench.records import machine_summary
+from lfdbench import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 SHAPES = ["Angle", "BendedLine", "CShape", "DoubleBendedLine", "GShape", "JShape", "JShape_2",
@@ -123,7 +124,7 @@ def main(argv=None):
             "load_after": os.getloadavg()[0], "repeats": args.repeats,
             "slurm_version": version.split()[-1] if version else "?", "same_metrics": same}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "slurm_vs_joblib.md").write_text(to_markdown(runs, meta))
+    atomic_write_text(args.out / "slurm_vs_joblib.md", to_markdown(runs, meta))
     print(f"wrote {args.out / 'slurm_vs_joblib.md'}")
 
 
