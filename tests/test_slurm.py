@@ -195,13 +195,16 @@ def test_scancelled_task_is_recorded_the_others_finish_and_a_rerun_completes_it(
 
 # -- 3. SLURM's time limit ------------------------------------------------------------------
 def test_slurm_time_limit_is_recorded_as_timeout(toy_plugin, tmp_path):
-    """A 1-minute SLURM limit on a job that sleeps 5 minutes, lfdbench's own limit far off.
+    """A 2-minute SLURM limit on a job that sleeps 5 minutes, lfdbench's own limit far off.
 
     ``warned``: submitit's USR2, signal_delay_s (30 s) before the limit; ``term``: no USR2
-    (the signal replaced by SIGURG, ignored), so SLURM's SIGTERM at the limit.
+    (the signal replaced by SIGURG, ignored), so SLURM's SIGTERM at the limit. The limit
+    leaves the job 90 s to start before the USR2: a signal that comes while Python is still
+    importing (before submitit's handler) ends the job unrecorded (seen with a 1-minute limit
+    on a loaded machine).
     """
     base = [SLURM, "method=toy_faulty", "method.mode=hang", "method.hang_s=300",
-            "timeout_s=900", "hydra.launcher.timeout_min=1", *FAST, f"output_root={tmp_path}"]
+            "timeout_s=900", "hydra.launcher.timeout_min=2", *FAST, f"output_root={tmp_path}"]
     warned = _start(["-m", *base, "name=warned", "hydra.launcher.signal_delay_s=30"],
                     tmp_path, "warned")
     term = _start(["-m", *base, "name=term",
@@ -211,10 +214,10 @@ def test_slurm_time_limit_is_recorded_as_timeout(toy_plugin, tmp_path):
     for tag, signame in (("warned", "USR2"), ("term", "SIGTERM")):
         (rec,) = _records(tmp_path / tag).values()
         assert rec["status"] == "failed" and rec["failure_kind"] == "timeout", rec["error"]
-        assert "SLURM's time limit of 00:01:00" in rec["error"] and signame in rec["error"]
+        assert "SLURM's time limit of 00:02:00" in rec["error"] and signame in rec["error"]
         # USR2 comes signal_delay_s (30 s) before the limit or up to a minute earlier; SIGTERM
-        # at the limit (60 s; slurmctld checks limits every 30 s); long before the 300 s sleep
-        assert rec["timings"]["total_s"] < 150
+        # at the limit (120 s; slurmctld checks limits every 30 s); long before the 300 s sleep
+        assert rec["timings"]["total_s"] < 200
         assert pd.read_csv(tmp_path / tag / "runs.csv").failure_kind.tolist() == ["timeout"]
 
 

@@ -40,7 +40,7 @@ class SlurmLauncher(SubmititSlurmLauncher):
                initial_job_idx: int) -> Sequence[JobReturn]:
         from lfdbench import progress
         from lfdbench.app import _job_cfg_from_root, progress_line
-        from lfdbench.runner import job_id, reusable_record
+        from lfdbench.runner import finished_record, job_id, reusable_record
 
         assert self.config is not None and self.hydra_context is not None
         sweep_dir = Path(str(self.config.hydra.sweep.dir))
@@ -49,7 +49,7 @@ class SlurmLauncher(SubmititSlurmLauncher):
             os.chmod(sweep_dir, mode=int(str(self.config.hydra.sweep.mode), 8))
 
         returns: list[JobReturn | None] = [None] * len(job_overrides)
-        pending = []  # (position in the batch, overrides, lfdbench job id)
+        pending = []  # (position in the batch, overrides, job id, start of its earlier record)
         for pos, overrides in enumerate(job_overrides):
             sweep_cfg = self.hydra_context.config_loader.load_sweep_config(
                 self.config, list(overrides))
@@ -65,15 +65,16 @@ class SlurmLauncher(SubmititSlurmLauncher):
                                          working_dir=str(sweep_dir / jid),
                                          status=JobStatus.COMPLETED, _return_value="reused")
             else:
-                pending.append((pos, list(overrides), jid))
+                earlier = finished_record(sweep_dir / jid)  # a failed or cancelled one, redone
+                pending.append((pos, list(overrides), jid, (earlier or {}).get("started")))
         reused = len(job_overrides) - len(pending)
         print(f"lfdbench: {len(pending)} job(s) submitted to SLURM"
               + (f", {reused} reused from their records (not submitted)" if reused else ""),
               flush=True)
         if pending:
-            jobs = self._submit([(initial_job_idx + pos, ov) for pos, ov, _ in pending])
-            for (pos, overrides, jid), job in zip(pending, jobs):
-                returns[pos] = self._collect(job, overrides, jid, sweep_dir)
+            jobs = self._submit([(initial_job_idx + pos, ov) for pos, ov, _, _ in pending])
+            for (pos, overrides, jid, earlier_start), job in zip(pending, jobs):
+                returns[pos] = self._collect(job, overrides, jid, sweep_dir, earlier_start)
         return returns
 
     def _submit(self, numbered: list[tuple[int, list[str]]]):
@@ -97,17 +98,29 @@ class SlurmLauncher(SubmititSlurmLauncher):
             [state] * len(numbered))
 
     @staticmethod
-    def _collect(job: Any, overrides: list[str], jid: str, sweep_dir: Path) -> JobReturn:
-        """The job's return, or, if it ended without one, a note to the end-of-sweep callback."""
+    def _collect(job: Any, overrides: list[str], jid: str, sweep_dir: Path,
+                 earlier_start: str | None) -> JobReturn:
+        """The job's return, or, if it ended without one, a note to the end-of-sweep callback.
+
+        ``earlier_start``: the start time of the (not reusable) record the job's folder held
+        when it was submitted, so that only a record this job wrote counts as its result.
+        """
         from submitit.core.utils import UncompletedJobError
 
         from lfdbench.hydra_callbacks import note_unfinished
+        from lfdbench.runner import finished_record
         from lfdbench.slurm import NOT_FOUND
 
         try:
             return job.results()[0]
         except UncompletedJobError as exc:
             state = getattr(job, "state", "UNKNOWN")
+            record = finished_record(sweep_dir / jid)
+            if record is not None and record.get("started") != earlier_start:
+                # the job wrote its record (e.g. `timeout`) and was killed before submitit
+                # wrote its own result: the record is the result
+                return JobReturn(overrides=overrides, working_dir=str(sweep_dir / jid),
+                                 status=JobStatus.COMPLETED, _return_value=record["status"])
             if state == NOT_FOUND:
                 state = "(unknown to SLURM: cancelled before it started, or long finished)"
             why = f"SLURM job {job.job_id} ended {state} without a result"
