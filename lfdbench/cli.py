@@ -254,6 +254,9 @@ def _subcommand(argv: list[str]) -> int:
     p = sub.add_parser("report", help="tables from the run records under DIR")
     p.add_argument("dir")
     p.add_argument("--out", default=None, help="output folder (default: DIR)")
+    p.add_argument("--plot", default="", metavar="METRICS",
+                   help="comma-separated metrics to draw per variant in a family summary, "
+                        "besides those the task draws (e.g. SweptErrorArea)")
     p = sub.add_parser("index", help="write DIR/README.md and DIR/index.html linking every "
                                      "experiment's pages")
     p.add_argument("dir")
@@ -299,7 +302,9 @@ def _subcommand(argv: list[str]) -> int:
             raise ConfigError(f"no such folder: {folder}")
         if not any(folder.rglob("run.json")):
             raise ConfigError(f"no run records (run.json) under {folder}; nothing to report")
-        for path in write_report(folder, out_dir=Path(args.out) if args.out else None):
+        plot = tuple(m.strip() for m in args.plot.split(",") if m.strip())
+        for path in write_report(folder, out_dir=Path(args.out) if args.out else None,
+                                 plot=plot):
             print(f"wrote {path}")
         return 0
     if args.command == "index":

@@ -514,9 +514,12 @@ def _csv_text(df: pd.DataFrame) -> str:
     return buf.getvalue()
 
 
-def write_report(folder, out_dir=None, html: bool = True) -> list[Path]:
+def write_report(folder, out_dir=None, html: bool = True, plot: tuple = ()) -> list[Path]:
     """Write ``runs.csv``, one Table 1 page per task id and (``html``) ``index.html``;
-    return the paths. Raises :class:`ConfigError` when ``folder`` holds no run record."""
+    return the paths. Raises :class:`ConfigError` when ``folder`` holds no run record.
+
+    ``plot``: metrics to draw per variant and method in a family summary besides those the
+    task marks (``MetricSpec.plot``), e.g. ``("SweptErrorArea",)``."""
     folder = Path(folder)
     out_dir = Path(out_dir) if out_dir else folder
     records, problems = collect_records(folder)
@@ -526,6 +529,13 @@ def write_report(folder, out_dir=None, html: bool = True) -> list[Path]:
         raise ConfigError(f"no run records under {folder}"
                           + (f" ({len(problems)} corrupt)" if problems else "")
                           + "; nothing to report")
+    known = {name for rec in records for name in (rec.get("metrics") or {})}
+    unknown = [m for m in plot if m not in known]
+    if unknown:
+        from .errors import ConfigError
+
+        raise ConfigError(f"cannot plot {', '.join(unknown)}: no run record under {folder} has "
+                          f"such a metric (they have: {', '.join(sorted(known))})")
     written = []
     runs = runs_table(records)
     written.append(atomic_write_text(out_dir / "runs.csv", _csv_text(runs) if len(runs) else ""))
@@ -569,7 +579,7 @@ def write_report(folder, out_dir=None, html: bool = True) -> list[Path]:
     for family, recs in sorted(by_family.items()):
         variants = {r["task"].get("id") for r in recs}
         if len(variants) > 1:
-            written += write_family_summary(family, recs, out_dir)
+            written += write_family_summary(family, recs, out_dir, plot=plot)
             written.append(write_variant_tables(family, recs, out_dir, folder))
     if html:
         from .html import write_html
@@ -633,7 +643,8 @@ def family_table(recs: list[dict]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write_family_summary(family: str, recs: list[dict], out_dir: Path) -> list[Path]:
+def write_family_summary(family: str, recs: list[dict], out_dir: Path,
+                         plot: tuple = ()) -> list[Path]:
     """Across the variants of one task (e.g. the 30 LASA shapes): per method and metric the
     mean and spread, the mean rank, and the failure counts; plus a bar figure per variant of
     each metric the task marks ``plot``."""
@@ -719,7 +730,7 @@ def write_family_summary(family: str, recs: list[dict], out_dir: Path) -> list[P
     written = [atomic_write_text(out_dir / f"summary_{family}.md", text + to_markdown(fmt)),
                atomic_write_text(out_dir / f"summary_{family}.csv", _csv_text(raw.set_index("method")))]
     for m in metric_names:  # the metrics the task asked to see drawn per variant
-        if not _spec(specs, m).get("plot"):
+        if not (_spec(specs, m).get("plot") or m in plot):
             continue
         per_variant = df.pivot_table(index="task_id", columns="method", values=m, aggfunc="mean")
         if len(per_variant):
