@@ -42,6 +42,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
+# the CPU is the platform these fits are defined (and pinned for determinism) on; naming it
+# spares every job JAX's probe for a TPU and the log line it prints under Hydra's logging
+jax.config.update("jax_platforms", "cpu")
+
 from lfdbench import (Demonstration, FitFailed, InvalidDemonstrationError, Method, resolve_seed,
                       validate_demos)
 
