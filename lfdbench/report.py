@@ -29,6 +29,7 @@ import pandas as pd
 from .citations import references_section
 from .errors import LfdBenchError
 from .records import CorruptRecordError, atomic_write_text, check_artefacts, read_run_record
+from .runner import SEED_PARAMS
 
 
 def collect_records(folder) -> tuple[list[dict], list[str]]:
@@ -225,7 +226,7 @@ def _column_labels(recs: list[dict], id_fallback: bool = True, ignore: tuple = (
 
 
 #: settings that are a run's seed: the job's, and the method parameter the runner fills from it
-SEED_KEYS = ("seed", "random_state")
+SEED_KEYS = tuple(dict.fromkeys(("seed", *SEED_PARAMS)))
 
 
 def _seed_of(rec: dict):

@@ -750,10 +750,14 @@ def _finish(rec: dict, job_dir: Path, t_start: float | None, written=()) -> dict
     return rec
 
 
+#: method parameters that take the job's seed when a run leaves them unset
+SEED_PARAMS = ("random_state", "seed")
+
+
 def _fill_seed(method_cls, params: dict, seed: int) -> dict:
     """Give a method's ``random_state``/``seed`` parameter the job seed when unset."""
     params = dict(params)
-    for key in ("random_state", "seed"):
+    for key in SEED_PARAMS:
         if key in method_cls._param_names() and params.get(key) is None:
             params[key] = seed
     return params
