@@ -162,6 +162,86 @@ def test_modulation_cache_follows_a_moving_obstacle(tmp_path):
         assert np.allclose(mod.repulsion(x, voxels)[:4], want, rtol=1e-10, atol=0)
 
 
+
+def _reference_repulsion(ik_map, x, voxels, r):
+    """The paper's double sum term by term: every voxel, every configuration it lists."""
+    dims = list(ik_map.sampled)
+    h = np.zeros(len(x))
+    for v in sorted(set(int(v) for v in voxels if v >= 0)):
+        for j in ik_map.indices[ik_map.indptr[v]:ik_map.indptr[v + 1]]:
+            d = np.asarray(x, float)[dims] - ik_map.configs[j][dims].astype(float)
+            n = np.sqrt(sum(float(di) * float(di) for di in d))
+            if n > 0:
+                h[dims] += d / n ** r
+    return h
+
+
+def test_vectorised_repulsion_matches_the_term_by_term_sum():
+    # a random map: 300 configurations of 5 joints (joints 0, 2, 3 sampled) over 40 voxels
+    rng = np.random.default_rng(7)
+    n_configs, n_voxels = 300, 40
+    lists = [np.sort(rng.choice(n_configs, rng.integers(0, 25), replace=False)) for _ in range(n_voxels)]
+    indptr = np.r_[0, np.cumsum([len(ids) for ids in lists])]
+    ik_map = IKMap(configs=rng.uniform(-2, 2, (n_configs, 5)).astype(np.float32),
+                   sampled=np.array([0, 2, 3]), indptr=indptr,
+                   indices=np.concatenate(lists).astype(np.int32), origin=np.zeros(3),
+                   voxel_size=1.0, shape=(2, 4, 5))
+    for r in (10.0, 3.0, 2.5):
+        mod = ObstacleModulation(ik_map, alpha=1.0, r=r)
+        for _ in range(30):  # the obstacle moves: voxel sets change, repeat and come back
+            voxels = rng.choice(n_voxels, rng.integers(0, 12), replace=False)
+            X = rng.uniform(-2, 2, (3, 5))
+            want = np.array([_reference_repulsion(ik_map, x, voxels, r) for x in X])
+            assert np.allclose(mod.repulsion(X, voxels), want, rtol=1e-12, atol=0)
+            assert np.allclose(mod.repulsion(X[1], voxels), want[1], rtol=1e-12, atol=0)
+        # x on an obstacle configuration: that 0/0 term contributes nothing
+        voxels = np.flatnonzero(np.diff(indptr) > 0)[:3]
+        x = np.zeros(5)
+        x[[0, 2, 3]] = ik_map.configs[ik_map.indices[indptr[voxels[0]]]][[0, 2, 3]]
+        got = mod.repulsion(x, voxels)
+        assert np.all(np.isfinite(got))
+        assert np.allclose(got, _reference_repulsion(ik_map, x, voxels, r), rtol=1e-12, atol=0)
+
+
+def test_ball_lookups_are_reused_only_for_the_same_ball(tmp_path):
+    _, (ik_map, _, _) = _small_map(tmp_path)
+    mod = ObstacleModulation(ik_map, alpha=1.0, r=10.0)
+    x = np.array(HOME) + 0.1
+    a = mod.voxels_of_ball([0.6, 0.1, 0.4], 0.1)
+    assert mod.voxels_of_ball(np.array([0.6, 0.1, 0.4]), 0.1) is a and not a.flags.writeable
+    b = mod.voxels_of_ball([0.3, -0.2, 0.5], 0.1)
+    assert b is not a and np.array_equal(b, ik_map.voxels_in_ball([0.3, -0.2, 0.5], 0.1))
+    assert not np.array_equal(mod.voxels_of_ball([0.6, 0.1, 0.4], 0.15), a)
+    fresh = ObstacleModulation(ik_map, alpha=1.0, r=10.0)
+    for voxels in (a, b, a, a, b, np.array(b), [], b):  # old answers, copies and lists alike
+        assert np.array_equal(mod.repulsion(x, voxels), fresh.repulsion(x, np.array(voxels, np.int64)))
+
+
+def test_closest_arm_distance_below_a_running_minimum_is_exact():
+    # the episode asks pybullet only for distances below the smallest one so far
+    import pybullet as pb
+
+    from lfdbench.tasks.iiwa.scene import Scene
+
+    rng = np.random.default_rng(5)
+    chain = iiwa_chain()
+    cid = pb.connect(pb.DIRECT)
+    try:
+        scene = Scene.load(cid, obstacle_radius=0.05)
+        full, running = [], np.inf
+        for _ in range(40):
+            scene.reset_arm(np.array(HOME) + rng.uniform(-0.3, 0.3, 7) * (chain.upper > chain.lower))
+            pb.resetBasePositionAndOrientation(scene.obstacle, rng.uniform([0.2, -0.5, 0.05], [0.9, 0.5, 0.9]),
+                                               (0, 0, 0, 1), physicsClientId=cid)
+            pb.performCollisionDetection(physicsClientId=cid)
+            full.append(scene.clearance(scene.obstacle, 2.0))
+            running = min(running, scene.clearance(scene.obstacle, min(2.0, max(running, 0.0))))
+            assert running == min(full)
+    finally:
+        pb.disconnect(cid)
+    assert min(full) < np.median(full)  # the minimum moved during the run
+
+
 # -- demonstrations -----------------------------------------------------------
 def test_stored_demonstrations_are_reproduced_and_collision_free():
     stored = read_demo_file()
@@ -333,6 +413,9 @@ def test_obstacle_condition_end_to_end(tmp_path, tracking_models):
     centre = np.array(moving.moving_center)
     assert np.allclose(at[2], centre) and np.allclose(at[3] - at[2], [0.2, 0.0, 0.0])
     assert np.allclose(at[0], centre - [0.4, 0, 0]) and np.allclose(at[4], centre + [0.4, 0, 0])
+    for t in np.random.default_rng(2).uniform(-5, 25, 50):  # the pass as its formula says
+        s = np.clip(0.2 * (t - 9.0), -0.4, 0.4)
+        assert np.array_equal(moving.obstacle_center_at(t, 9.0), centre + s * np.array([1.0, 0, 0]) / 1.0)
     times = moving.crossing_times(seed=0)
     assert np.all((7.0 <= times) & (times <= 11.0)) and len(set(times)) == 8
 

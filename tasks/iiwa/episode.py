@@ -77,6 +77,9 @@ def run_episode(task: "IiwaPickPlace", models: dict, start_q: np.ndarray, *,
     physics_dt = 1.0 / int(task.physics_rate)
     lower, upper = task.chain_.lower, task.chain_.upper
     vmax = task.speed_limits_
+    vmin = -vmax
+    brake_margin, stop_gate = float(task.brake_margin), float(task.stop_gate)
+    stop_speed = float(task.stop_speed)
     modulation = task.modulation_
     radius = float(task.obstacle_radius) + float(task.modulation_margin)
     t_wall = time.perf_counter()
@@ -99,6 +102,7 @@ def run_episode(task: "IiwaPickPlace", models: dict, start_q: np.ndarray, *,
         brake_joint = brake_time = None
         collided_with: dict[str, float] = {}
         min_clear = math.inf
+        placed = None  # where the obstacle body stands (None: not placed yet)
         names = {scene.table: "table", scene.tray: "tray", scene.cube: "cube"}
         status = "running"
         for p_index, phase in enumerate(PHASES):
@@ -115,19 +119,24 @@ def run_episode(task: "IiwaPickPlace", models: dict, start_q: np.ndarray, *,
                 obstacle_c = None
                 if scene.obstacle is not None:
                     obstacle_c = task.obstacle_center_at(t, crossing_time)
-                    pb.resetBasePositionAndOrientation(scene.obstacle, obstacle_c, (0, 0, 0, 1), **kw)
+                    where = tuple(obstacle_c.tolist())
+                    if where != placed:  # a static obstacle, or a moving one at rest, stays put
+                        pb.resetBasePositionAndOrientation(scene.obstacle, where, (0, 0, 0, 1), **kw)
+                        placed = where
                     pb.performCollisionDetection(**kw)
-                    clear = scene.clearance(scene.obstacle, 2.0)
+                    # only a new minimum (or a first touch, below 0) changes what is recorded, so
+                    # links farther than that need no distance computation
+                    clear = scene.clearance(scene.obstacle, min(2.0, max(min_clear, 0.0)))
                     min_clear = min(min_clear, clear)
                     if clear < 0 and "obstacle" not in collided_with:
                         collided_with["obstacle"] = t
                 # emergency brake: the arm's own soft limits are not enough
                 room = np.minimum(q - lower, upper - q)
-                if np.any(room < float(task.brake_margin)):
-                    j = int(np.argmin(room - float(task.brake_margin)))
+                if room.min() < brake_margin:
+                    j = int(np.argmin(room - brake_margin))
                     brake_joint, brake_time = j + 1, t
                     end = "brake"
-                elif t_phase >= float(task.stop_gate) and np.linalg.norm(qd) < float(task.stop_speed):
+                elif t_phase >= stop_gate and math.sqrt(qd.dot(qd)) < stop_speed:  # = norm(qd)
                     end = "stopped"
                 elif t_phase >= task.max_durations_[phase]:
                     end = "timeout"
@@ -139,7 +148,7 @@ def run_episode(task: "IiwaPickPlace", models: dict, start_q: np.ndarray, *,
                     if not np.all(np.isfinite(v)):
                         end = "nonfinite"
                     else:
-                        cmd = np.clip(v, -vmax, vmax)
+                        cmd = np.minimum(np.maximum(v, vmin), vmax)  # = clip, v being finite
                 rec_t.append(t)
                 rec_q.append(q)
                 rec_qd.append(qd)

@@ -55,6 +55,13 @@ class ObstacleModulation:
         self._counts: np.ndarray | None = None
         self._voxels = np.empty(0, np.int64)
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
+        # the same configurations joint by joint, shape (n_sampled, n_distinct): the per-step
+        # arithmetic then runs over long contiguous rows instead of rows of n_sampled numbers
+        self._columns = np.empty((len(self._dims), 0))
+        # the last obstacle query and its answer: a static obstacle, or a moving one at rest at
+        # either end of its pass, asks the same question every control step
+        self._ball: tuple | None = None
+        self._input: np.ndarray | None = None
 
     # -- obstacle geometry -> voxels -----------------------------------------
     def voxels_of_points(self, points: np.ndarray) -> np.ndarray:
@@ -63,8 +70,21 @@ class ObstacleModulation:
         return np.unique(v[v >= 0])
 
     def voxels_of_ball(self, center: Sequence[float], radius: float) -> np.ndarray:
-        """Map voxels whose centre lies within ``radius`` of ``center`` (a sphere obstacle)."""
-        return self.ik_map.voxels_in_ball(center, radius)
+        """Map voxels whose centre lies within ``radius`` of ``center`` (a sphere obstacle).
+
+        The answer to the previous query is returned again (the same array) when ``center``
+        and ``radius`` are unchanged; treat it as read-only.
+        """
+        key = (tuple(float(c) for c in np.ravel(center)), float(radius))
+        if self._ball is None or self._ball[0] != key:
+            voxels = self.ik_map.voxels_in_ball(center, radius)
+            voxels.flags.writeable = False
+            self._ball = (key, voxels)
+        return self._ball[1]
+
+    def _answered(self, voxels) -> bool:
+        """Whether ``voxels`` is this object's own read-only answer to the last ball query."""
+        return self._ball is not None and voxels is self._ball[1]
 
     def obstacle_configurations(self, voxels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distinct configurations of ``IK(voxels)`` and how many of the voxels each occupies.
@@ -75,11 +95,15 @@ class ObstacleModulation:
             Sampled-joint coordinates only.
         counts : ndarray, shape (n_distinct,)
         """
+        if self._input is not None and voxels is self._input:
+            return self._cache  # our own read-only answer, already resolved
+        given = voxels
         voxels = np.sort(np.asarray(voxels, np.int64).ravel())
         voxels = voxels[voxels >= 0]
         if len(voxels) > 1:
             voxels = voxels[np.r_[True, voxels[1:] != voxels[:-1]]]
         if self._cache is not None and np.array_equal(voxels, self._voxels):
+            self._input = given if self._answered(given) else None
             return self._cache
         m = self.ik_map
         if self._counts is None:
@@ -104,6 +128,8 @@ class ObstacleModulation:
         self._voxels, self._distinct = voxels, distinct
         configs = np.asarray(m.configs[distinct][:, self._dims], np.float64)
         self._cache = (configs, counts[distinct].astype(np.float64))
+        self._columns = np.ascontiguousarray(configs.T)
+        self._input = given if self._answered(given) else None
         return self._cache
 
     # -- the field -------------------------------------------------------------
@@ -124,14 +150,21 @@ class ObstacleModulation:
         single = X.ndim == 1
         X2 = np.atleast_2d(X)
         out = np.zeros_like(X2)
-        configs, counts = self.obstacle_configurations(voxels)
-        if len(configs):
+        _, counts = self.obstacle_configurations(voxels)
+        if len(counts):
+            columns = self._columns  # (n_sampled, n_distinct)
             for i, x in enumerate(X2):
-                diff = x[self._dims] - configs  # (n_distinct, n_sampled)
-                dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+                diff = x[self._dims, None] - columns
+                dist2 = diff[0] * diff[0]
+                for row in diff[1:]:
+                    dist2 += row * row
+                dist = np.sqrt(dist2, out=dist2)
+                hit = dist > 0
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    scale = np.where(dist > 0, counts / dist ** self.r, 0.0)
-                out[i, self._dims] = scale @ diff
+                    scale = np.divide(counts, np.power(dist, self.r, out=dist), out=dist)
+                if not hit.all():  # a term with x == j is 0/0: it contributes nothing
+                    scale[~hit] = 0.0
+                out[i, self._dims] = diff @ scale
         return out[0] if single else out
 
     def __call__(self, velocity: np.ndarray, X: np.ndarray, voxels: np.ndarray) -> np.ndarray:

@@ -69,11 +69,16 @@ class Scene:
         pb.setGravity(0, 0, -9.81, **kw)
         if physics_dt is not None:
             pb.setPhysicsEngineParameter(fixedTimeStep=physics_dt, numSubSteps=0, **kw)
-        table = pb.loadURDF(str(data_path("table/table.urdf")), TABLE_POSITION, useFixedBase=True, **kw)
+        # headless: the visual meshes are never drawn, and parsing them is most of loading the
+        # table (they take no part in contact or dynamics)
+        flags = pb.URDF_IGNORE_VISUAL_SHAPES
+        table = pb.loadURDF(str(data_path("table/table.urdf")), TABLE_POSITION, useFixedBase=True,
+                            flags=flags, **kw)
         tray = pb.loadURDF(str(data_path("tray/traybox.urdf")), TRAY_POSITION, useFixedBase=True,
-                           globalScaling=TRAY_SCALE, **kw)
-        cube = pb.loadURDF(str(data_path("cube_small.urdf")), CUBE_POSITION, **kw)
-        arm = pb.loadURDF(str(data_path("kuka_iiwa/model.urdf")), (0, 0, 0), useFixedBase=True, **kw)
+                           globalScaling=TRAY_SCALE, flags=flags, **kw)
+        cube = pb.loadURDF(str(data_path("cube_small.urdf")), CUBE_POSITION, flags=flags, **kw)
+        arm = pb.loadURDF(str(data_path("kuka_iiwa/model.urdf")), (0, 0, 0), useFixedBase=True,
+                          flags=flags, **kw)
         joints = list(range(pb.getNumJoints(arm, **kw)))
         obstacle = None
         if obstacle_radius is not None:

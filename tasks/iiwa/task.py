@@ -512,11 +512,22 @@ class IiwaPickPlace(Task):
         """Obstacle centre at episode time ``t`` (s), shape (3,)."""
         if self.condition != "obstacle_moving":
             return np.asarray(self.obstacle_center, float)
-        c = np.asarray(self.moving_center, float)
-        d = np.asarray(self.obstacle_direction, float)
-        half = 0.5 * float(self.obstacle_travel)
-        s = np.clip(float(self.obstacle_speed) * (t - crossing_time), -half, half)
-        return c + s * d / np.linalg.norm(d)
+        c, d, norm, speed, half = self._pass_geometry()
+        s = min(max(speed * (t - crossing_time), -half), half)  # clip to the pass
+        return c + s * d / norm
+
+    def _pass_geometry(self) -> tuple:
+        """The moving obstacle's pass as numbers, worked out once per parameter set (this runs
+        every control step): centre (3,), direction (3,), its norm, speed, half the travel."""
+        params = (tuple(self.moving_center), tuple(self.obstacle_direction),
+                  self.obstacle_speed, self.obstacle_travel)
+        cached = getattr(self, "_pass_cache", None)
+        if cached is None or cached[0] != params:
+            d = np.asarray(self.obstacle_direction, float)
+            cached = (params, (np.asarray(self.moving_center, float), d, float(np.linalg.norm(d)),
+                               float(self.obstacle_speed), 0.5 * float(self.obstacle_travel)))
+            self._pass_cache = cached
+        return cached[1]
 
     def evaluate(self, models: dict, *, integrator=None, seed: int = 0) -> EvalResult:
         """Run the condition's episodes with fitted ``{"pick": model, "place": model}``."""
