@@ -58,6 +58,8 @@ class ObstacleModulation:
         # the same configurations joint by joint, shape (n_sampled, n_distinct): the per-step
         # arithmetic then runs over long contiguous rows instead of rows of n_sampled numbers
         self._columns = np.empty((len(self._dims), 0))
+        self._work: tuple | None = None  # scratch arrays of the per-step arithmetic
+        self._all_columns: np.ndarray | None = None  # every configuration, joint by joint
         # the last obstacle query and its answer: a static obstacle, or a moving one at rest at
         # either end of its pass, asks the same question every control step
         self._ball: tuple | None = None
@@ -126,9 +128,12 @@ class ObstacleModulation:
         if entered:  # disjoint from distinct and from each other (they had count 0)
             distinct = np.sort(np.concatenate([distinct] + [e.astype(np.int64) for e in entered]))
         self._voxels, self._distinct = voxels, distinct
-        configs = np.asarray(m.configs[distinct][:, self._dims], np.float64)
-        self._cache = (configs, counts[distinct].astype(np.float64))
-        self._columns = np.ascontiguousarray(configs.T)
+        if self._all_columns is None:  # once per map: a gather of columns beats one of rows
+            self._all_columns = np.ascontiguousarray(m.configs[:, self._dims].T, np.float64)
+        self._columns = self._all_columns.take(distinct, axis=1)
+        self._cache = (self._columns.T, counts[distinct].astype(np.float64))
+        n = len(distinct)
+        self._work = (np.empty((len(self._dims), n)), np.empty(n), np.empty(n), np.empty(n, bool))
         self._input = given if self._answered(given) else None
         return self._cache
 
@@ -153,13 +158,14 @@ class ObstacleModulation:
         _, counts = self.obstacle_configurations(voxels)
         if len(counts):
             columns = self._columns  # (n_sampled, n_distinct)
+            diff, dist2, square, hit = self._work  # written in place: no allocation per step
             for i, x in enumerate(X2):
-                diff = x[self._dims, None] - columns
-                dist2 = diff[0] * diff[0]
+                np.subtract(x[self._dims, None], columns, out=diff)
+                np.multiply(diff[0], diff[0], out=dist2)
                 for row in diff[1:]:
-                    dist2 += row * row
+                    dist2 += np.multiply(row, row, out=square)
                 dist = np.sqrt(dist2, out=dist2)
-                hit = dist > 0
+                np.greater(dist, 0, out=hit)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     scale = np.divide(counts, np.power(dist, self.r, out=dist), out=dist)
                 if not hit.all():  # a term with x == j is 0/0: it contributes nothing
