@@ -269,7 +269,8 @@ def demo_obstacle_clearance(task: "IiwaPickPlace", seed: int = 0) -> list[float]
                 pb.resetBasePositionAndOrientation(
                     scene.obstacle, task.obstacle_center_at(tk, float(crossing)), (0, 0, 0, 1),
                     physicsClientId=cid)
-                best = min(best, scene.clearance(scene.obstacle, 2.0))
+                # as in the episode: distances below the smallest so far are all that can count
+                best = min(best, scene.clearance(scene.obstacle, min(2.0, max(best, 0.0))))
             out.append(float(best))
     finally:
         pb.disconnect(cid)
