@@ -1,8 +1,13 @@
 """Performance of the iiwa task: episodes, modulation, the IK map, forward kinematics.
 
-Targets (the task's issue): a 20 s episode in at most 0.5 s wall (pybullet
-alone about 0.2 s); the modulation at most 5 ms per control step; the IK map
-built in at most 3 minutes and 2 GB, then loaded from the cache.
+Targets: a 20 s episode in at most 0.5 s wall (pybullet alone about 0.2 s);
+the modulation at most 5 ms per control step; the IK map built in at most 3
+minutes and 2 GB, then loaded from the cache (the task's issue); and (issue
+#15) a 20 s episode with an obstacle in at most 0.4 s, each CVF-P fit of the
+iiwa experiments (``iiwa_fig6``: SCS for 2500 iterations; ``iiwa_fig6_certified``:
+Clarabel) in at most 1.5 s. Episode and fit targets are judged on CPU-time
+medians (the machine is shared: wall time includes other jobs' turns); both
+are printed, with each target met / not met.
 
 - FK: largest link-frame position error against pybullet on random configurations.
 - pybullet alone: connect, load the scene, 20 s of 50 Hz control with 5
@@ -15,10 +20,12 @@ built in at most 3 minutes and 2 GB, then loaded from the cache.
   :class:`ObstacleModulation`, timing voxel lookup + ``f + alpha h`` per step.
 - Map: built in a fresh subprocess with an empty cache folder (wall time and
   peak resident memory of that process), then loaded from the cache in another.
+- Fits: CVF-P with each iiwa experiment's method settings (read from
+  ``conf/experiment/<name>.yaml``) on the pick and the place demonstrations.
 
 Usage::
 
-    python benchmarks/bench_iiwa.py [--repeats 7] [--builds 3]
+    python benchmarks/bench_iiwa.py [--repeats 7] [--builds 3] [--fit-repeats 3]
 
 Writes ``results/benchmarks/iiwa.md`` and ``iiwa.json``.
 """
@@ -43,7 +50,9 @@ from lfdbench.records import machine_summary
 from lfdbench import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
-TARGETS = {"episode_20s_wall_s": 0.5, "modulation_ms": 5.0, "map_build_s": 180.0, "map_build_gb": 2.0}
+TARGETS = {"episode_20s_wall_s": 0.5, "modulation_ms": 5.0, "map_build_s": 180.0, "map_build_gb": 2.0,
+           "episode_obstacle_20s_cpu_s": 0.4, "fit_cpu_s": 1.5}
+FIT_EXPERIMENTS = ("iiwa_fig6", "iiwa_fig6_certified")
 
 
 def machine() -> dict:
@@ -81,9 +90,9 @@ def pybullet_alone(repeats: int) -> dict:
 
     from lfdbench.tasks.iiwa.scene import HOME, Scene
 
-    walls = []
+    walls, cpus = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         cid = pb.connect(pb.DIRECT)
         try:
             scene = Scene.load(cid, obstacle_radius=None, physics_dt=1 / 250)
@@ -98,7 +107,8 @@ def pybullet_alone(repeats: int) -> dict:
         finally:
             pb.disconnect(cid)
         walls.append(time.perf_counter() - t)
-    return summary(walls)
+        cpus.append(time.process_time() - c)
+    return {**summary(walls), "cpu": summary(cpus)}
 
 
 def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict, list]:
@@ -111,9 +121,9 @@ def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict,
     task.run_episode(models, starts[0], crossing_time=float(crossings[0]))  # warm-up
     walls, per20, cpu20, sims, records = [], [], [], [], []
     for k in range(repeats):
-        t, c = time.perf_counter(), time.thread_time()
+        t, c = time.perf_counter(), time.process_time()
         ep, rec = task.run_episode(models, starts[k], crossing_time=float(crossings[k]))
-        wall, cpu = time.perf_counter() - t, time.thread_time() - c
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         walls.append(wall)
         sims.append(ep["duration"])
         per20.append(wall * 20.0 / ep["duration"])
@@ -148,6 +158,67 @@ def modulation_per_step(recorded: list) -> dict:
             "obstacle_voxels_median": float(np.median(lookups))}
 
 
+def experiment_settings(name: str) -> tuple[dict, dict]:
+    """(method, task) overrides of ``conf/experiment/<name>.yaml``."""
+    import yaml
+
+    conf = yaml.safe_load((REPO / "conf" / "experiment" / f"{name}.yaml").read_text())
+    return dict(conf.get("method") or {}), dict(conf.get("task") or {})
+
+
+def fits(repeats: int) -> dict:
+    """CPU and wall time of CVF-P fits with each iiwa experiment's settings, per phase."""
+    from lfdbench.methods.polyfield.estimator import CVFP
+    from lfdbench.tasks.iiwa import IiwaPickPlace
+
+    out = {}
+    for name in FIT_EXPERIMENTS:
+        method, task_params = experiment_settings(name)
+        sets = IiwaPickPlace(**task_params).load().fit_sets()
+        res = {"settings": method}
+        for phase, demos in sets.items():
+            cpus, walls, solves, statuses = [], [], [], []
+            for _ in range(repeats):
+                t, c = time.perf_counter(), time.process_time()
+                model = CVFP(**method).fit(demos)
+                walls.append(time.perf_counter() - t)
+                cpus.append(time.process_time() - c)
+                solve = model.fit_info_.get("solve", {})
+                solves.append(solve.get("solve_s", float("nan")))
+                statuses.append(solve.get("status"))
+            res[phase] = {"cpu_s": summary(cpus), "wall_s": summary(walls),
+                          "solver_solve_s": summary(solves), "statuses": sorted(set(map(str, statuses)))}
+            print(f"fit {name} {phase}: CPU {res[phase]['cpu_s']['median']:.2f} s, wall "
+                  f"{res[phase]['wall_s']['median']:.2f} s ({res[phase]['statuses']})", flush=True)
+        out[name] = res
+    return out
+
+
+def verdicts(r: dict) -> list[dict]:
+    """Each target with the measured median and whether it is met."""
+    rows = []
+    e = r["episodes"]
+    for cond in ("home", "noise_0.1"):
+        rows.append({"target": f"20 s episode `{cond}`, wall", "limit": TARGETS["episode_20s_wall_s"],
+                     "unit": "s", "value": e[cond]["wall_per_20s"]["median"]})
+    for cond in ("obstacle_static", "obstacle_moving"):
+        rows.append({"target": f"20 s episode `{cond}`, CPU", "limit": TARGETS["episode_obstacle_20s_cpu_s"],
+                     "unit": "s", "value": e[cond]["cpu_per_20s"]["median"]})
+    rows.append({"target": "modulation per control step, CPU", "limit": TARGETS["modulation_ms"], "unit": "ms",
+                 "value": r["modulation"]["cpu_median_ms"]})
+    rows.append({"target": "IK map build, wall", "limit": TARGETS["map_build_s"], "unit": "s",
+                 "value": r["map"]["build_wall_s"]["median"]})
+    rows.append({"target": "IK map build, peak memory", "limit": TARGETS["map_build_gb"], "unit": "GB",
+                 "value": r["map"]["build_peak_rss_gb"]["median"]})
+    for name, res in r.get("fits", {}).items():
+        for phase in ("pick", "place"):
+            rows.append({"target": f"fit `{name}` {phase}, CPU", "limit": TARGETS["fit_cpu_s"], "unit": "s",
+                         "value": res[phase]["cpu_s"]["median"]})
+    for row in rows:
+        row["met"] = bool(row["value"] <= row["limit"])
+    return rows
+
+
 def child_build(cache: str) -> None:
     """In a fresh process: build the published map into ``cache``; print JSON."""
     import resource
@@ -176,6 +247,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=7, help="episodes per condition")
     ap.add_argument("--builds", type=int, default=3, help="fresh map builds")
+    ap.add_argument("--fit-repeats", type=int, default=3, help="fits per experiment and phase")
     ap.add_argument("--child-build", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=str(REPO / "results" / "benchmarks"))
     args = ap.parse_args(argv)
@@ -215,14 +287,21 @@ def main(argv=None):
             print(condition, res["wall_per_20s"], res["statuses"], flush=True)
         report["modulation"] = modulation_per_step(recorded)
         print("modulation", report["modulation"], flush=True)
+        report["fits"] = fits(args.fit_repeats)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     report["load_average_end"] = load_average()
+    report["verdicts"] = verdicts(report)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "iiwa.json", json.dumps(report, indent=1))
     atomic_write_text(out / "iiwa.md", markdown(report))
     print((out / "iiwa.md").read_text())
+    print(f"machine: {report['machine']['cpu']}, {report['machine']['logical_cores']} logical cores; "
+          f"load average {report['load_average_start']} -> {report['load_average_end']}")
+    for v in report["verdicts"]:
+        print(f"{'MET    ' if v['met'] else 'NOT MET'}  {v['target']}: median {v['value']:.3f} {v['unit']} "
+              f"(target <= {v['limit']} {v['unit']})")
 
 
 def markdown(r: dict) -> str:
@@ -239,16 +318,31 @@ def markdown(r: dict) -> str:
         "",
         "Medians (min-max) of the runs given; written by `benchmarks/bench_iiwa.py`.",
         "",
+        "## Targets",
+        "",
+        "Episode and fit targets are judged on CPU-time medians (the machine is shared).",
+        "",
+        "| target | median | limit | |",
+        "|---|---|---|---|",
+        *[f"| {v['target']} | {v['value']:.3f} {v['unit']} | {v['limit']} {v['unit']} | "
+          f"{'met' if v['met'] else '**not met**'} |" for v in r["verdicts"]],
+        "",
+        "## Measures",
+        "",
         "| measure | value | target |",
         "|---|---|---|",
-        f"| 20 s episode, pybullet alone (scene + 1000 x 5 steps) | {pb['median']:.3f} s ({pb['min']:.3f}-{pb['max']:.3f}, n={pb['n']}) | about 0.2 s |",
+        f"| 20 s episode, pybullet alone (scene + 1000 x 5 steps) | {pb['median']:.3f} s ({pb['cpu']['median']:.3f} s CPU; wall {pb['min']:.3f}-{pb['max']:.3f}, n={pb['n']}) | about 0.2 s |",
     ]
     for cond, res in e.items():
         w, c = res["wall_per_20s"], res["cpu_per_20s"]
         lines.append(f"| episode `{cond}`, per 20 simulated s: wall (CPU) | {w['median']:.3f} s "
                      f"({c['median']:.3f} s CPU; wall {w['min']:.3f}-{w['max']:.3f}, n={w['n']}; episodes of "
                      f"{res['simulated_s']['median']:.1f} s) | "
-                     f"{'0.5 s' if not cond.startswith('obstacle') else '- (modulation: below)'} |")
+                     f"{'0.5 s wall' if not cond.startswith('obstacle') else '0.4 s CPU'} |")
+    lines.append("| the same, CPU per 20 simulated s as a multiple of pybullet alone (same process; a yardstick "
+                 "less sensitive to the machine's load) | "
+                 + ", ".join(f"`{c}` {res['cpu_per_20s']['median'] / pb['cpu']['median']:.2f}x" for c, res in e.items())
+                 + " | - |")
     lines += [
         f"| modulation per control step (voxel lookup + f + alpha h), moving obstacle, wall | "
         f"{mod['median_ms']:.3f} ms median, {mod['p95_ms']:.3f} ms p95, {mod['max_ms']:.2f} ms max "
@@ -263,6 +357,18 @@ def markdown(r: dict) -> str:
         f"| FK vs pybullet, largest link position error ({fk['configs']} random configs) | "
         f"{fk['max_position_error_m']:.2e} m (rotation entries {fk['max_rotation_error']:.1e}) | 1e-6 m |",
         f"| FK, 10,000 configurations vectorised | {fk['fk_10000_configs_s'] * 1e3:.1f} ms | - |",
+        "",
+        "## CVF-P fits of the iiwa experiments",
+        "",
+        "Three demonstrations per phase, each experiment's method settings; solver time as CVF-P records it.",
+        "",
+        "| experiment | settings | phase | CPU | wall | solver | status |",
+        "|---|---|---|---|---|---|---|",
+        *[f"| `{name}` | {', '.join(f'{k}={v}' for k, v in res['settings'].items())} | {ph} | "
+          f"{res[ph]['cpu_s']['median']:.2f} s ({res[ph]['cpu_s']['min']:.2f}-{res[ph]['cpu_s']['max']:.2f}, "
+          f"n={res[ph]['cpu_s']['n']}) | {res[ph]['wall_s']['median']:.2f} s | "
+          f"{res[ph]['solver_solve_s']['median']:.2f} s | {', '.join(res[ph]['statuses'])} |"
+          for name, res in r.get("fits", {}).items() for ph in ("pick", "place")],
         "",
         "## The published map",
         "",
