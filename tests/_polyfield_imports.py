@@ -11,3 +11,5 @@ from lfdbench.methods.polyfield.contraction import (contraction_matrices,  # noq
                                                     path_degree_bound)
 from lfdbench.methods.polyfield.field import PolynomialField  # noqa: F401
 from lfdbench.methods.polyfield.sos import interval_sos_form  # noqa: F401
+from lfdbench.methods.polyfield.contraction import path_vertices  # noqa: F401
+from lfdbench.methods.polyfield.paths import PiecewisePolynomialPath  # noqa: F401

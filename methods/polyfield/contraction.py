@@ -105,3 +105,41 @@ def max_eigenvalue(field: PolynomialField, X: np.ndarray, metric: np.ndarray, ta
                    ) -> np.ndarray:
     """``lambda_max(sym(M J_f(x)) + tau M)`` at points ``(N, n)``, shape (N,)."""
     return largest_eigenvalues(contraction_matrices(field.jacobian(X), metric, tau))
+
+
+#: end points of adjacent pieces closer than this (scaled units) are one vertex
+VERTEX_MERGE_TOL = 1e-12
+
+
+def path_vertices(paths: Sequence[PiecewisePolynomialPath], constant: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct end points of the path pieces, and which two each piece runs between.
+
+    Parameters
+    ----------
+    paths : sequence of PiecewisePolynomialPath
+    constant : bool
+        The constrained matrix does not depend on the point (a field of degree
+        <= 1): one vertex stands for all pieces.
+
+    Returns
+    -------
+    vertices : ndarray, shape (n_vertices, n_dims)
+    ends : ndarray of int, shape (n_pieces_total, 2)
+        Each piece's start (``u = -1``) and end (``u = 1``) vertex.
+    """
+    if constant:
+        x = paths[0].local(np.array([-1.0]))[0][0]
+        return x, np.zeros((sum(p.n_pieces for p in paths), 2), dtype=int)
+    vertices, ends = [], []
+    for path in paths:
+        x = path.local(np.array([-1.0, 1.0]))[0]  # (pieces, 2, n)
+        vertices.append(x[0, 0])
+        for k in range(path.n_pieces):
+            start = len(vertices) - 1
+            if k and np.abs(x[k, 0] - x[k - 1, 1]).max() > VERTEX_MERGE_TOL:
+                vertices.append(x[k, 0])  # a gap in the path: its own vertex
+                start += 1
+            vertices.append(x[k, 1])
+            ends.append((start, len(vertices) - 1))
+    return np.array(vertices), np.array(ends, dtype=int)

@@ -28,7 +28,7 @@ from .basis import MonomialBasis
 from .certificate import (RATE_TOLERANCE, TUBE_POINTS_PER_PATH, check_interval_certificate,
                           contraction_certificate)
 from .contraction import (contraction_maps, contraction_maps_at, contraction_matrices,
-                          path_degree_bound)
+                          path_degree_bound, path_vertices)
 from .field import PolynomialField
 from .loss import WHITENING_FLOOR, QuadraticLoss
 from .paths import MAX_PIECES, fit_demo_path
@@ -66,6 +66,12 @@ class PolynomialVectorField(Method):
     """
 
     contracting: ClassVar[bool] = False
+    #: where the constrained matrix is affine along each piece (SOS degree <= 1), impose it at
+    #: the pieces' shared end points (:func:`.sos.build_vertex_program`), the same feasible set
+    #: as the Dette-Studden form; False builds the Gram form anyway (benchmarks compare them).
+    #: Not with SCS: a first-order solver's residual then lands in the PSD blocks themselves,
+    #: and on the iiwa_fig6 data 2500 iterations certify 0.0992 < tau = 0.1 (Gram form: 0.1006)
+    _vertex_form: ClassVar[bool] = True
     reference = ("B. El Khadir, J. Varley, V. Sindhwani, 'Teleoperator Imitation with "
                  "Continuous-time Safety', Robotics: Science and Systems (RSS), 2019")
     citations = ("""@inproceedings{elkhadir2019teleoperator,
@@ -233,7 +239,16 @@ class PolynomialVectorField(Method):
         name, formulation = sos.resolve_solver(self.solver, self.formulation)
         degree = path_degree_bound(self.degree, self.path_degree)
         t0 = time.perf_counter()
-        if tube_radius is None:
+        vertex_ends = None
+        if tube_radius is None and degree <= 1 and self._vertex_form and name != "SCS":
+            # affine along each piece: PSD at the pieces' end points, shared by neighbours
+            form = sos.interval_sos_form(degree, n)
+            vertices, vertex_ends = path_vertices(paths, constant=degree == 0)
+            maps, offset = contraction_maps_at(basis, vertices[None], metric, tau)
+            maps, offset = maps.reshape(len(vertices), -1, maps.shape[-1]), offset.reshape(
+                len(vertices), -1)
+            form_info = {"sos_form": f"{form.kind}, vertex", "n_vertices": int(len(vertices))}
+        elif tube_radius is None:
             form = sos.interval_sos_form(degree, n)
             maps, offset = contraction_maps(basis, paths, metric, tau, form.nodes)
             form_info = {"sos_form": form.kind}
@@ -251,9 +266,13 @@ class PolynomialVectorField(Method):
         T = loss.whitening()
         maps = maps @ np.kron(T, np.eye(n))
         P, q, const = loss.transformed(T).conic_objective()
-        program = sos.build_program(P, q, maps, offset, form,
-                                    triangle=sos.SVEC_TRIANGLE.get(name, "upper"),
-                                    loss_constant=const)
+        triangle = sos.SVEC_TRIANGLE.get(name, "upper")
+        if vertex_ends is None:
+            program = sos.build_program(P, q, maps, offset, form, triangle=triangle,
+                                        loss_constant=const)
+        else:
+            program = sos.build_vertex_program(P, q, maps, offset, n, triangle=triangle,
+                                               loss_constant=const)
         decrease = getattr(self, "decrease_", None)
         if decrease is not None:
             dform, PV = decrease["form"], np.array(decrease["P"])
@@ -287,7 +306,12 @@ class PolynomialVectorField(Method):
             k = len(decrease["form"].block_sizes)
             blocks, self.decrease_grams_ = blocks[:-k], blocks[-k:]
         per = len(form.block_sizes)
-        grams = [blocks[i:i + per] for i in range(0, len(blocks), per)]
+        if vertex_ends is None:
+            grams = [blocks[i:i + per] for i in range(0, len(blocks), per)]
+        elif degree == 0:  # P(u) = V
+            grams = [[blocks[0]] for _ in vertex_ends]
+        else:  # P(u) = (1 + u) V + (1 - u) W with V = P(1) / 2, W = P(-1) / 2
+            grams = [[0.5 * blocks[end], 0.5 * blocks[start]] for start, end in vertex_ends]
         return coef, grams, info
 
     def certify(self, demos: Sequence[Demonstration], field: PolynomialField | None = None,
@@ -432,6 +456,12 @@ class PolynomialVectorField(Method):
                 "constraint": "-sym(M J_f(x_p(t))) - tau M SOS on every path piece "
                               "(Dette-Studden form on u in [-1, 1])",
                 "gram_basis": "kron(Chebyshev T_0..T_m in u, I_n)",
+                "vertex_form": "SOS degree <= 1 (degree 2 on linear pieces, or degree 1): the "
+                               "matrix is affine along a piece, so it is imposed PSD at the "
+                               "pieces' end points, shared by neighbours (V = P(1)/2, "
+                               "W = P(-1)/2; no Gram variables, no equalities)"
+                               if self.tube_radius is None and str(self.solver).upper() != "SCS"
+                               else "no (tube, or SCS)",
                 "identity_imposed": "at deg + 1 Chebyshev points per piece",
                 "rate_solved_for": f"(1 + {self.tau_margin}) tau; the certificate checks tau",
                 "metric": "identity" if self.metric is None else self.metric,

@@ -214,7 +214,10 @@ class ConicProgram:
     """``min 1/2 x'Px + q'x + const`` s.t. ``A x + s = b``, ``s`` in zero(n_eq) x PSD blocks.
 
     ``x = [coefficients (n_coef,), svec(Q_1), svec(Q_2), ...]``; the PSD rows
-    are ``-svec(Q_j) + s = 0``.
+    are ``-svec(Q_j) + s = 0`` (:func:`build_program`), or, without Gram
+    variables, ``s = svec`` of an affine matrix of the coefficients
+    (:func:`build_vertex_program`). Either way the PSD blocks are
+    ``s = b - A x`` on the rows after the first ``n_eq`` (:func:`unpack_grams`).
     """
 
     P: sp.csc_matrix
@@ -232,7 +235,9 @@ class ConicProgram:
         return self.A.shape[1]
 
     def gram_slices(self) -> list[slice]:
-        out, start = [], self.n_coef
+        """Each PSD block's slice of the PSD rows (``s[n_eq:]``, or ``x[n_coef:]`` when the
+        blocks are Gram variables)."""
+        out, start = [], 0
         for k in self.psd_sizes:
             size = k * (k + 1) // 2
             out.append(slice(start, start + size))
@@ -286,6 +291,51 @@ def build_program(loss_hessian: np.ndarray, loss_linear: np.ndarray, constraint_
     assert P.shape == (n_x, n_x) and A.shape[1] == n_x
     return ConicProgram(P=P, q=q, A=A, b=b, n_eq=n_pieces * n_rows,
                         psd_sizes=list(block_sizes) * n_pieces, n_coef=n_coef,
+                        triangle=triangle, objective_constant=loss_constant)
+
+
+def vech_to_svec(n: int, triangle: str = "upper") -> np.ndarray:
+    """``S`` ``(n (n + 1) / 2, n (n + 1) / 2)`` with ``svec(X) = S vech(X)`` (:func:`vech_pairs`)."""
+    a, b = vech_pairs(n)
+    index = {(int(i), int(j)): k for k, (i, j) in enumerate(zip(a, b))}
+    rows, cols = svec_pairs(n, triangle)
+    S = np.zeros((len(rows), len(a)))
+    for r, (i, j) in enumerate(zip(rows, cols)):
+        S[r, index[(min(i, j), max(i, j))]] = 1.0 if i == j else np.sqrt(2.0)
+    return S
+
+
+def build_vertex_program(loss_hessian: np.ndarray, loss_linear: np.ndarray,
+                         vertex_maps: np.ndarray, vertex_offset: np.ndarray, n: int, *,
+                         triangle: str = "upper", loss_constant: float = 0.0) -> ConicProgram:
+    """The program whose constraints are ``P(x_v) >= 0`` at a few points: no Gram variables.
+
+    Where the constrained matrix is affine along each piece (degree bound
+    ``D <= 1``: a field of degree 2 on linear path pieces, or of degree 1), it is
+    positive semidefinite on a piece if and only if it is at the piece's two
+    end points, so the Dette-Studden Gram matrices are the end values
+    (``V = P(1) / 2``, ``W = P(-1) / 2``) and adjacent pieces share them. Each
+    PSD block is then ``s = svec(P(x_v))``, an affine function of the
+    coefficients, with no equalities at all.
+
+    Parameters
+    ----------
+    loss_hessian, loss_linear : ndarray, shapes (n_coef, n_coef), (n_coef,)
+        As in :func:`build_program`.
+    vertex_maps : ndarray, shape (n_vertices, n (n + 1) / 2, n_coef)
+        Linear map from coefficients to ``vech P(x_v)`` (:func:`vech_pairs`).
+    vertex_offset : ndarray, shape (n_vertices, n (n + 1) / 2)
+        Its constant part.
+    n : int
+        Matrix size.
+    """
+    n_vertices, n_vech, n_coef = vertex_maps.shape
+    S = vech_to_svec(n, triangle)
+    A = sp.csc_matrix(-np.einsum("rs,vsc->vrc", S, vertex_maps).reshape(n_vertices * n_vech,
+                                                                          n_coef))
+    b = (vertex_offset @ S.T).reshape(-1)
+    return ConicProgram(P=sp.csc_matrix(loss_hessian), q=np.asarray(loss_linear, float), A=A,
+                        b=b, n_eq=0, psd_sizes=[n] * n_vertices, n_coef=n_coef,
                         triangle=triangle, objective_constant=loss_constant)
 
 
@@ -513,6 +563,7 @@ def cvxpy_problem(program: ConicProgram, parametric: bool = False):
     if n_eq:
         gram_cols = program.A[:n_eq, n_coef:]
         constraints.append(data["A_coef"] @ x[:n_coef] + gram_cols @ x[n_coef:] == data["b_eq"])
+    A_psd, b_psd = program.A[n_eq:], program.b[n_eq:]
     for k, sl in zip(program.psd_sizes, program.gram_slices()):
         rows, cols = svec_pairs(k, program.triangle)
         # the full (row-major) symmetric matrix from its svec slice
@@ -522,7 +573,15 @@ def cvxpy_problem(program: ConicProgram, parametric: bool = False):
         S = sp.csr_matrix((np.r_[value, value[off]],
                            (np.r_[rows * k + cols, (cols * k + rows)[off]], np.r_[idx, idx[off]])),
                           shape=(k * k, len(rows)))
-        constraints.append(cp.reshape(S @ x[sl], (k, k), order="C") >> 0)
+        A_k, m = A_psd[sl], sl.stop - sl.start
+        cols = n_coef + sl.start + np.arange(m)
+        if cols[-1] < A_k.shape[1] and not np.any(b_psd[sl]) and abs(
+                A_k - sp.csr_matrix((-np.ones(m), (np.arange(m), cols)), shape=A_k.shape)
+        ).sum() == 0:
+            svec = x[cols[0]:cols[-1] + 1]  # a Gram variable, as build_program makes them
+        else:
+            svec = b_psd[sl] - A_k @ x
+        constraints.append(cp.reshape(S @ svec, (k, k), order="C") >> 0)
     objective = cp.sum_squares(data["R"] @ x[:n_coef]) + data["q"] @ x[:n_coef]
     return cp.Problem(cp.Minimize(objective), constraints), x, params
 
@@ -567,7 +626,18 @@ def _solve_cvxpy(program, name, options):
     return value, problem.status, info
 
 
+def psd_values(program: ConicProgram, x: np.ndarray) -> np.ndarray:
+    """``s = b - A x`` on the PSD rows: the svec of every PSD block at ``x``, concatenated.
+
+    For the Gram-variable form (PSD rows ``-svec(Q) + s = 0``) this is exactly
+    ``x[n_coef:]``.
+    """
+    n_eq = program.n_eq
+    return program.b[n_eq:] - program.A[n_eq:] @ np.asarray(x, float)
+
+
 def unpack_grams(program: ConicProgram, x: np.ndarray) -> list[np.ndarray]:
-    """The Gram matrices ``(k, k)`` of a solution ``x``, block by block."""
-    return [svec_to_matrix(x[sl], k, program.triangle)
+    """The PSD blocks ``(k, k)`` of a solution ``x`` (Gram matrices), block by block."""
+    s = psd_values(program, x)
+    return [svec_to_matrix(s[sl], k, program.triangle)
             for k, sl in zip(program.psd_sizes, program.gram_slices())]
