@@ -13,3 +13,5 @@ from lfdbench.methods.polyfield.field import PolynomialField  # noqa: F401
 from lfdbench.methods.polyfield.sos import interval_sos_form  # noqa: F401
 from lfdbench.methods.polyfield.contraction import path_vertices  # noqa: F401
 from lfdbench.methods.polyfield.paths import PiecewisePolynomialPath  # noqa: F401
+from lfdbench.methods.polyfield.contraction import (any_positive_eigenvalue,  # noqa: F401
+                                                    largest_eigenvalues, max_largest_eigenvalue)

@@ -16,8 +16,8 @@ import numpy as np
 
 from lfdbench import Demonstration
 
-from .contraction import (any_positive_eigenvalue, contraction_matrices, contraction_rates,
-                          largest_eigenvalues)
+from .contraction import (any_positive_eigenvalue, contraction_matrices,
+                          max_largest_eigenvalue, whitened_contraction_matrices)
 from .field import PolynomialField
 from .paths import PiecewisePolynomialPath
 from .sos import IntervalSOSForm
@@ -125,8 +125,10 @@ def empirical_tube_radius(field: PolynomialField, centres: np.ndarray, metric: n
         rnd = np.random.default_rng(seed).standard_normal((2 * n, n))
         dirs = np.vstack([np.eye(n), -np.eye(n), rnd / np.linalg.norm(rnd, axis=1, keepdims=True)])
     radius, violated_at = 0.0, None
+    # a field of degree <= 1 has one Jacobian everywhere: one centre gives every point's verdict
+    checked = centres[:1] if field.degree <= 1 else centres
     for r in TUBE_RADII * extent:
-        X = (centres[:, None, :] + r * dirs[None, :, :]).reshape(-1, n)
+        X = (checked[:, None, :] + r * dirs[None, :, :]).reshape(-1, n)
         if any_positive_eigenvalue(contraction_matrices(field.jacobian(X), metric, rate)):
             violated_at = float(r)
             break
@@ -210,20 +212,20 @@ def contraction_certificate(field: PolynomialField, paths: Sequence[PiecewisePol
     raw_pts = np.vstack([d.x for d in demos])
     extent = float(np.abs(raw_pts).max()) or 1.0
     J_path, J_raw = field.jacobian(path_pts), field.jacobian(raw_pts)
-    rate_path = contraction_rates(J_path, metric)
-    rate_raw = contraction_rates(J_raw, metric)
+    min_rate_path = -max_largest_eigenvalue(whitened_contraction_matrices(J_path, metric))
+    min_rate_raw = -max_largest_eigenvalue(whitened_contraction_matrices(J_raw, metric))
 
     def max_eig(J, rate):
-        return float(largest_eigenvalues(contraction_matrices(J, metric, rate)).max())
+        return max_largest_eigenvalue(contraction_matrices(J, metric, rate))
 
     out: dict[str, Any] = {
         "applicable": bool(required), "tau": float(tau),
         "metric_min_eig": float(np.linalg.eigvalsh(metric)[0]),
         "max_eig_path": max_eig(J_path, tau), "max_eig_samples": max_eig(J_raw, tau),
         "max_eig_samples_half_tau": max_eig(J_raw, tau / 2),
-        "min_rate_path": float(rate_path.min()), "min_rate_samples": float(rate_raw.min()),
-        "contracting_along_paths": bool(rate_path.min() > 0),
-        "contracting_along_samples": bool(rate_raw.min() > 0),
+        "min_rate_path": min_rate_path, "min_rate_samples": min_rate_raw,
+        "contracting_along_paths": bool(min_rate_path > 0),
+        "contracting_along_samples": bool(min_rate_raw > 0),
         "n_path_points": int(len(path_pts)), "n_sample_points": int(len(raw_pts)),
     }
     rate = tau

@@ -65,11 +65,16 @@ def contraction_matrices(jac: np.ndarray, metric: np.ndarray, tau: float) -> np.
     return 0.5 * (MJ + MJ.transpose(0, 2, 1)) + tau * metric
 
 
-def contraction_rates(jac: np.ndarray, metric: np.ndarray) -> np.ndarray:
-    """Largest ``r`` with ``-sym(M J) >= r M`` at each point, shape (N,)."""
+def whitened_contraction_matrices(jac: np.ndarray, metric: np.ndarray) -> np.ndarray:
+    """``L^-1 sym(M J) L^-T`` with ``M = L L^T``: its ``-lambda_max`` is the rate, (N, n, n)."""
     Linv = np.linalg.inv(np.linalg.cholesky(metric))
     S = contraction_matrices(jac, metric, 0.0)
-    return -largest_eigenvalues(Linv @ S @ Linv.T)
+    return Linv @ S @ Linv.T
+
+
+def contraction_rates(jac: np.ndarray, metric: np.ndarray) -> np.ndarray:
+    """Largest ``r`` with ``-sym(M J) >= r M`` at each point, shape (N,)."""
+    return -largest_eigenvalues(whitened_contraction_matrices(jac, metric))
 
 
 def largest_eigenvalues(S: np.ndarray) -> np.ndarray:
@@ -80,25 +85,71 @@ def largest_eigenvalues(S: np.ndarray) -> np.ndarray:
     return np.linalg.eigvalsh(S)[:, -1]
 
 
+def _below(S: np.ndarray, c: float) -> np.ndarray:
+    """Which matrices of ``S`` ``(N, n, n)`` have ``lambda_max < c`` for certain, shape (N,).
+
+    ``c I - S`` positive definite, by a batched elimination whose pivots must
+    all exceed a margin (1e-9 of the largest entry) far above its rounding; a
+    False only means "not shown", never "no".
+    """
+    A = c * np.eye(S.shape[-1]) - S
+    margin = 1e-9 * (float(np.abs(A).max(initial=0.0)) + abs(c))
+    ok = np.ones(len(A), dtype=bool)
+    for k in range(A.shape[-1]):
+        pivot = A[:, k, k]
+        ok &= pivot > margin
+        pivot = np.where(ok, pivot, 1.0)
+        A[:, k + 1:, k + 1:] -= (A[:, k + 1:, k] / pivot[:, None])[:, :, None] * \
+            A[:, k, k + 1:][:, None, :]
+    return ok
+
+
+def max_largest_eigenvalue(S: np.ndarray) -> float:
+    """``max_i lambda_max(S_i)`` over symmetric matrices ``(N, n, n)``, N >= 1.
+
+    Bit for bit the maximum of :func:`largest_eigenvalues` over the batch, but
+    eigenvalues are computed only for the few most promising matrices (largest
+    Gershgorin bound) and for those that are not shown to lie below the best of
+    them (:func:`_below`): a batched ``eigvalsh`` of small matrices costs
+    ~20 us each.
+    """
+    if S.shape[-1] == 2 or len(S) <= 64:
+        return float(largest_eigenvalues(S).max())
+    diag = np.diagonal(S, axis1=1, axis2=2)
+    upper = (diag + np.abs(S).sum(axis=2) - np.abs(diag)).max(axis=1)
+    order = np.argsort(-upper)
+    best = float(largest_eigenvalues(S[order[:16]]).max())
+    rest = np.sort(order[16:])
+    rest = rest[~_below(S[rest], best)]
+    if rest.size:
+        best = max(best, float(largest_eigenvalues(S[rest]).max()))
+    return best
+
+
 def any_positive_eigenvalue(S: np.ndarray) -> bool:
     """Whether some matrix of ``S`` ``(N, n, n)`` has an eigenvalue > 0.
 
-    Gershgorin discs (``lambda_max <= max_i S_ii + sum_j |S_ij|``) clear most
-    matrices; a Cholesky factorisation of ``-S`` clears the rest at once when
-    all are negative definite; only otherwise are eigenvalues computed.
+    A positive diagonal entry answers yes at once; Gershgorin discs
+    (``lambda_max <= max_i S_ii + sum_j |S_ij|``) and then a batched
+    elimination of ``-S`` (:func:`_below`) clear the certainly negative definite
+    matrices; eigenvalues are computed only for the rest, the most doubtful first.
+    The answer is exactly that of ``largest_eigenvalues(S).max() > 0``.
     """
     if S.shape[-1] == 2:
         return bool(largest_eigenvalues(S).max(initial=-np.inf) > 0.0)
     diag = np.diagonal(S, axis1=1, axis2=2)
+    if diag.size and diag.max() > 0.0:
+        return True  # lambda_max >= every diagonal entry
     disc = (diag + np.abs(S).sum(axis=2) - np.abs(diag)).max(axis=1)
-    unsure = S[disc > 0.0]
+    unsure = np.flatnonzero(disc > 0.0)
+    unsure = unsure[~_below(S[unsure], 0.0)]
     if unsure.size == 0:
         return False
-    try:
-        np.linalg.cholesky(-unsure)
-        return False
-    except np.linalg.LinAlgError:
-        return bool(largest_eigenvalues(unsure).max() > 0.0)
+    unsure = unsure[np.argsort(-disc[unsure], kind="stable")]
+    for chunk in np.array_split(unsure, max(1, len(unsure) // 64)):
+        if largest_eigenvalues(S[chunk]).max() > 0.0:
+            return True
+    return False
 
 
 def max_eigenvalue(field: PolynomialField, X: np.ndarray, metric: np.ndarray, tau: float

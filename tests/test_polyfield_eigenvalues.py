@@ -1,0 +1,31 @@
+"""The pruned eigenvalue checks of the certificate give exactly the plain answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _polyfield_imports import any_positive_eigenvalue, largest_eigenvalues, max_largest_eigenvalue
+
+
+def _batch(n, N, seed, shift):
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((N, n, n))
+    return 0.5 * (B + B.transpose(0, 2, 1)) - shift * np.eye(n)
+
+
+@pytest.mark.parametrize("n", [3, 7])
+@pytest.mark.parametrize("seed", range(4))
+def test_max_largest_eigenvalue_is_bit_for_bit_the_plain_maximum(n, seed):
+    S = _batch(n, 2000, seed, shift=4.0)
+    assert max_largest_eigenvalue(S) == largest_eigenvalues(S).max()
+
+
+@pytest.mark.parametrize("n", [3, 7])
+def test_any_positive_eigenvalue_finds_one_barely_positive_matrix_among_many(n):
+    S = _batch(n, 3000, 1, shift=8.0)  # all negative definite
+    assert largest_eigenvalues(S).max() < 0 and not any_positive_eigenvalue(S)
+    for eps in (1e-13, -1e-13):  # one matrix moved to lambda_max = eps: found / not found
+        T = S.copy()
+        k = 1234
+        T[k] -= (largest_eigenvalues(T[k:k + 1])[0] - eps) * np.eye(n)
+        assert any_positive_eigenvalue(T) is bool(largest_eigenvalues(T).max() > 0)
