@@ -24,6 +24,11 @@ A degree bound ``D`` covers polynomials of lower degree too: ``s V`` and
 ``(1 - s) W`` of the odd form are SOS multiples of the even form and vice versa
 (``s = s^2 + s(1 - s)``), so the form is chosen from ``D`` alone.
 
+Where ``D <= 1`` the matrix is affine in ``u`` and PSD on ``[-1, 1]`` exactly
+when it is at ``u = -1`` and ``u = 1``: :func:`build_vertex_program` then
+imposes it at the path pieces' end points, shared by neighbouring pieces,
+without Gram variables (the same feasible set, fewer and smaller cones).
+
 The program (:func:`build_program`) is assembled directly in the conic
 standard form the solvers take (``min 1/2 x'Px + q'x`` s.t. ``Ax + s = b``,
 ``s`` in zero x PSD cones); :func:`solve_program` hands it to Clarabel or SCS
