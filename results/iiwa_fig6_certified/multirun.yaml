@@ -115,10 +115,12 @@ hydra:
     hydra: []
     task:
     - +experiment=iiwa_fig6_certified
+    - output_root=outputs
+    - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=iiwa_fig6_certified
+    override_dirname: +experiment=iiwa_fig6_certified,output_root=outputs,progress=false
     id: ???
     num: ???
     config_name: config
@@ -132,7 +134,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/wt-slurm14b
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -172,6 +174,9 @@ method:
   goal_equilibrium: true
   ridge: 1.0e-06
   tau_margin: 0.01
+  tube_radius: null
+  lyapunov: null
+  lyapunov_rate: 0.01
 task:
   name: iiwa
   condition: home
@@ -230,10 +235,10 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: iiwa_fig6_certified
-output_root: results
+output_root: outputs
 force: false
 retry_failed: false
 timeout_s: 1800
 figures: true
 save_rollouts: true
-progress: true
+progress: false
