@@ -144,9 +144,14 @@ class Method(Parametrised, abc.ABC):
         from .integrate import integrate_field
 
         self._check_fitted()
-        return integrate_field(self.predict, x0, t, goal=goal, goal_radius=goal_radius,
-                               bound=bound, settings=integrator,
-                               jac=self.jacobian if callable(self.jacobian) else None)
+        # checked once here, not on each of the integrator's ~1e3 predict calls
+        self._fitted_checked = True
+        try:
+            return integrate_field(self.predict, x0, t, goal=goal, goal_radius=goal_radius,
+                                   bound=bound, settings=integrator,
+                                   jac=self.jacobian if callable(self.jacobian) else None)
+        finally:
+            del self._fitted_checked
 
     #: optional: a method whose field has an analytic Jacobian defines
     #: ``jacobian(X) -> ndarray (n_points, n_dims, n_dims)``; :meth:`rollout` hands it to the
@@ -183,7 +188,12 @@ class Method(Parametrised, abc.ABC):
     def is_fitted(self) -> bool:
         return any(k.endswith("_") and not k.startswith("_") for k in vars(self))
 
+    #: True while :meth:`rollout` runs (it checked fittedness once for all predict calls)
+    _fitted_checked = False
+
     def _check_fitted(self):
+        if self._fitted_checked:
+            return
         if not self.is_fitted():
             raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(demos) first")
 
