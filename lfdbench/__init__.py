@@ -9,7 +9,8 @@ the submodules behind it are the harness's own and may change.
 - parameter constraints: :class:`Interval`, :class:`Options`, :class:`Boolean`,
   :class:`String`, :class:`Mapping`, :class:`Sequence`, :class:`Matrix`, :class:`Check`;
 - rollouts: :func:`integrate_field`, :func:`finalize_trajectory`,
-  :class:`IntegratorSettings`, :class:`Trajectory`;
+  :class:`IntegratorSettings`, :class:`Trajectory`, :class:`Polynomial` (a field
+  the integrator runs compiled);
 - metrics: :func:`mean_pointwise_error`, :func:`dtw_distance`, :func:`min_dtw_distance`,
   :func:`normalised_dtw`, :func:`discrete_frechet`, :func:`discrete_frechet_batch`,
   :func:`swept_error_area`, :func:`grid_starts`;
@@ -27,7 +28,8 @@ from .demos import Demonstration, validate_demos
 from .errors import (ConfigError, ContractError, FitFailed, InvalidDemonstrationError,
                      LfdBenchError, OutputError, UnknownPluginError)
 from .figures import plot_field, save_png
-from .integrate import IntegratorSettings, Trajectory, finalize_trajectory, integrate_field
+from .integrate import (IntegratorSettings, Polynomial, Trajectory, finalize_trajectory,
+                        integrate_field)
 from .method import Method, NotFittedError, load_model, resolve_seed
 from .metrics import (discrete_frechet, discrete_frechet_batch, dtw_distance, grid_starts,
                       mean_pointwise_error, min_dtw_distance, normalised_dtw, swept_error_area)
@@ -47,7 +49,7 @@ __all__ = [
     "MetricSpec", "ReferenceTable", "load_model", "resolve_seed",
     "Constraint", "Interval", "Options", "Boolean", "String", "Mapping", "Sequence", "Matrix",
     "Check", "validate_params",
-    "IntegratorSettings", "Trajectory", "integrate_field", "finalize_trajectory",
+    "IntegratorSettings", "Polynomial", "Trajectory", "integrate_field", "finalize_trajectory",
     "mean_pointwise_error", "dtw_distance", "min_dtw_distance", "normalised_dtw",
     "discrete_frechet", "discrete_frechet_batch", "swept_error_area", "grid_starts",
     "save_png", "plot_field", "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_npz",

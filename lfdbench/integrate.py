@@ -9,11 +9,21 @@ so a diverging rollout ends and never crashes the evaluation (protocol 1.1:
 every sample reached before is kept). A start that stalls the explicit solver
 (a stiff layer) is integrated from its last accepted state on by implicit BDF,
 and its trajectory records it.
+
+A field that describes itself as a polynomial (:class:`Polynomial`, handed over by
+a method's optional ``polynomial()`` hook) is integrated, when the solver is RK45,
+by a compiled (numba) Dormand-Prince kernel that follows scipy's RK45 step for
+step (:mod:`lfdbench._rk45`); a call with a start that stalls it (the stiff fallback's
+case) is integrated again, whole, by the scipy path.
+``LFDBENCH_COMPILED_RK45=0`` (or :func:`use_engine`) keeps every rollout on scipy.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from collections import Counter
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
@@ -27,6 +37,102 @@ from .errors import ConfigError
 STATUSES = ("horizon", "goal", "diverged", "nonfinite", "solver_failed")
 #: what integrates a start once the adaptive solver stalls on it
 FALLBACKS = ("bdf", "radau", "none")
+#: the engines a rollout can run on: scipy's solvers stepped in Python, or the compiled RK45
+ENGINES = ("scipy", "compiled")
+#: rollouts (``integrate_field`` calls) per engine in this process, and ``compiled_gave_up``:
+#: calls the compiled RK45 gave up and scipy redid (counted under ``scipy`` too); the runner
+#: records a job's evaluation counts in its record (``integrator.engines``, outside the hash)
+ENGINE_COUNTS: Counter = Counter()
+
+
+@dataclass(frozen=True)
+class Polynomial:
+    """A polynomial field ``f(x) = output_scale * C^T z(x / input_scale)``.
+
+    ``z_k(u) = prod_j u_j ** exponents[k, j]``. What a method's optional
+    ``polynomial()`` hook returns so that the integrator can run it compiled.
+
+    Attributes
+    ----------
+    exponents : ndarray of int, shape (n_terms, n_dims)
+    coef : ndarray, shape (n_terms, n_dims)
+        ``C``: velocity component ``a`` is ``output_scale * sum_k coef[k, a] z_k``.
+    input_scale, output_scale : float
+    """
+
+    exponents: np.ndarray
+    coef: np.ndarray
+    input_scale: float = 1.0
+    output_scale: float = 1.0
+
+    def __post_init__(self):
+        E = np.asarray(self.exponents)
+        C = np.asarray(self.coef, dtype=float)
+        if E.ndim != 2 or E.shape[0] < 1 or E.shape[1] < 1:
+            raise ValueError(f"Polynomial.exponents must have shape (n_terms, n_dims), got {E.shape}")
+        if not np.issubdtype(E.dtype, np.integer) or (E < 0).any():
+            raise ValueError("Polynomial.exponents must be non-negative integers")
+        if C.shape != E.shape:
+            raise ValueError(f"Polynomial.coef must have shape {E.shape} (n_terms, n_dims) like "
+                             f"the exponents, got {C.shape}")
+        for key in ("input_scale", "output_scale"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or \
+                    not (math.isfinite(v) and v > 0):
+                raise ValueError(f"Polynomial.{key} must be a positive finite number, got {v!r}")
+        # own, writable, contiguous copies: the compiled kernel is specialised on exactly
+        # these array types (a read-only array would make numba compile another variant)
+        object.__setattr__(self, "exponents", np.array(E, dtype=np.int64, order="C"))
+        object.__setattr__(self, "coef", np.array(C, dtype=float, order="C"))
+        object.__setattr__(self, "input_scale", float(self.input_scale))
+        object.__setattr__(self, "output_scale", float(self.output_scale))
+
+    @property
+    def n_dims(self) -> int:
+        return self.exponents.shape[1]
+
+    @property
+    def degree(self) -> int:
+        return int(self.exponents.sum(axis=1).max())
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """Velocities ``(n_points, n_dims)`` at states ``(n_points, n_dims)`` (numpy)."""
+        U = np.asarray(X, float) / self.input_scale
+        Z = np.prod(U[:, None, :] ** self.exponents[None], axis=2)
+        return self.output_scale * (Z @ self.coef)
+
+
+_ENGINE_OVERRIDE: list = []
+
+
+def compiled_engine_enabled() -> bool:
+    """Whether a polynomial field runs on the compiled RK45: not when ``use_engine("scipy")``
+    is in force or ``LFDBENCH_COMPILED_RK45=0``."""
+    if _ENGINE_OVERRIDE:
+        return _ENGINE_OVERRIDE[-1] == "compiled"
+    return os.environ.get("LFDBENCH_COMPILED_RK45", "1").strip().lower() not in (
+        "0", "off", "false", "no")
+
+
+@contextmanager
+def use_engine(engine: str):
+    """Run the rollouts inside on ``engine`` (``"scipy"`` or ``"compiled"``: the latter only
+    for polynomial fields with RK45; others stay on scipy)."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    _ENGINE_OVERRIDE.append(engine)
+    try:
+        yield
+    finally:
+        _ENGINE_OVERRIDE.pop()
+
+
+def warm_up_compiled() -> float:
+    """Load (or, on a cold cache, compile) the compiled RK45 kernels in this process, so
+    that no timed rollout pays for it; returns the seconds taken (0 if already loaded)."""
+    from . import _rk45
+
+    return _rk45.warm_up()
 
 
 @dataclass(frozen=True)
@@ -105,6 +211,9 @@ class Trajectory:
         of the last state the integrator reached inside the bound (possibly between
         output times), and ``samples_kept``; for one the stiff fallback integrated,
         ``fallback_windows`` and ``fallback_from_t``.
+    engine : str
+        What integrated it: ``"scipy"`` or ``"compiled"`` (the compiled RK45, see
+        :func:`integrate_field`).
     """
 
     t: np.ndarray
@@ -114,6 +223,7 @@ class Trajectory:
     t_goal: float | None = None
     message: str = ""
     info: dict = field(default_factory=dict)
+    engine: str = "scipy"
 
     @property
     def reached_goal(self) -> bool:
@@ -167,7 +277,8 @@ def finalize_trajectory(t: np.ndarray, x: np.ndarray, xdot: np.ndarray, *, goal=
 def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np.ndarray, *,
                     goal=None, goal_radius: float | None = None, bound: float | None = None,
                     settings: IntegratorSettings | None = None,
-                    jac: Callable[[np.ndarray], np.ndarray] | None = None) -> list[Trajectory]:
+                    jac: Callable[[np.ndarray], np.ndarray] | None = None,
+                    polynomial: Polynomial | None = None) -> list[Trajectory]:
     """Integrate x' = f(x) from a batch of starts.
 
     The solver is stepped by hand (scipy's ``OdeSolver`` interface) on the whole
@@ -199,6 +310,15 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
         (n_points, n_dims, n_dims). The implicit solvers (BDF, Radau) then use it instead of
         finite differences of ``f`` (whose evaluations count toward the budgets; the
         Jacobian's do not). Without it, nothing changes.
+    polynomial : Polynomial, optional
+        ``f`` as a polynomial. With the RK45 solver (and the compiled engine not turned
+        off, :func:`compiled_engine_enabled`) the explicit solve then runs compiled: the
+        same algorithm as scipy's RK45 (tableau, error norm, step-size control, initial
+        step, dense output, the windows and their budgets), so the trajectories agree
+        with the scipy path's to rounding. If a start stalls it (more than ``max_evals``
+        evaluations in a window) or its step size underflows, the whole call is integrated
+        again by the scipy path (and its fallback), so such calls give exactly the scipy
+        path's results. ``f`` (the same field) gives the returned velocities either way.
 
     Returns
     -------
@@ -215,47 +335,39 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
         raise ValueError("rollout times must be a strictly increasing array of at least 2 samples")
     n_starts, n_dims = x0.shape
     goal = np.zeros(n_dims) if goal is None else np.asarray(goal, float)
-    st = _State(t, n_starts, n_dims, goal, goal_radius,
-                math.inf if bound is None else float(bound))
-    st.xs[:, 0] = x0
-    st.x_end[:] = x0
-    for i in range(n_starts):
-        st.check_start(i)
-
+    compiled = None
+    if polynomial is not None:
+        if not isinstance(polynomial, Polynomial):
+            raise TypeError(f"polynomial must be an lfdbench.integrate.Polynomial, got "
+                            f"{type(polynomial).__name__}")
+        if polynomial.n_dims != n_dims:
+            raise ValueError(f"the polynomial field has {polynomial.n_dims} dimensions, the "
+                             f"starts {n_dims}")
+        if settings.method == "RK45" and compiled_engine_enabled():
+            compiled = polynomial
     edges = np.unique(np.linspace(0, len(t) - 1, settings.windows + 1).round().astype(int))
-    # A start whose adaptive solve stalls once stays with the stiff fallback for the rest of its
-    # horizon: a stiff field stalls the explicit solver again in every later window, and
-    # detecting that costs max_evals evaluations each time.
-    stiff = np.zeros(n_starts, bool)
-    stiff_from = np.full(n_starts, np.nan)
-    fallbacks = np.zeros(n_starts, int)  # windows integrated (partly) by the stiff fallback
+    bound = math.inf if bound is None else float(bound)
+    st = engine = None
+    if compiled is not None:
+        st = _new_state(t, x0, goal, goal_radius, bound)
+        if _run_compiled(compiled, st, edges, settings):
+            engine = "compiled"
+        else:
+            # A start stalled the compiled RK45 (or its step size underflowed): the whole call
+            # is integrated again by scipy, so that what follows (the stiff fallback, whose
+            # stopping point in a blow-up is sensitive to rounding) is what the scipy path
+            # gives. The starts are redone together: they share the solver's step sizes.
+            ENGINE_COUNTS["compiled_gave_up"] += 1
+            st = None
+    if st is None:
+        st = _new_state(t, x0, goal, goal_radius, bound)
+        stiff, stiff_from, fallbacks = _run_scipy(f, st, edges, settings, jac)
+        engine = "scipy"
+    else:
+        stiff_from, fallbacks = np.full(n_starts, np.nan), np.zeros(n_starts, int)
+    ENGINE_COUNTS[engine] += 1
     fb_method = {"bdf": "BDF", "radau": "Radau"}.get(settings.fallback)
     fb_tol = settings.fallback_tol_factor
-    for a, b in zip(edges[:-1], edges[1:]):
-        if not st.active.any():
-            break
-        rows = np.flatnonzero(st.active & ~stiff)
-        gave_up = _run_group(f, st, rows, t[a], st.xs[rows, a], b, settings.method,
-                             settings.max_evals, settings.rtol, settings.atol, jac)
-        handover = []
-        for i, t_at, y_at, msg in gave_up:
-            if fb_method is None:
-                st.stop(i, "solver_failed", t_at, y_at, msg)
-            else:
-                stiff[i], stiff_from[i] = True, t_at
-                handover.append((i, t_at, y_at))
-        # starts that stalled in this window go on from their own last accepted state
-        jobs = [([i], t_at, y_at[None]) for i, t_at, y_at in handover]
-        old = np.flatnonzero(st.active & stiff & ~np.isin(np.arange(n_starts), [h[0] for h in handover]))
-        if old.size:
-            jobs.append((old, t[a], st.xs[old, a]))
-        for rows_fb, t0, y0 in jobs:
-            fallbacks[rows_fb] += 1
-            for i, t_at, y_at, msg in _run_group(
-                    f, st, np.asarray(rows_fb), t0, y0, b, fb_method, settings.fallback_max_evals,
-                    settings.rtol * fb_tol, settings.atol * fb_tol, jac):
-                st.stop(i, "solver_failed", t_at, y_at,
-                        f"{msg} ({fb_method}, after the adaptive {settings.method} stalled)")
 
     out = []
     for i in range(n_starts):
@@ -276,8 +388,120 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
                     f"there by {fb_method} (implicit, tolerances x{fb_tol:g}; "
                     f"{fallbacks[i]} window(s))")
             msg = f"{msg}; {note}" if msg else note
-        out.append(Trajectory(t[:k].copy(), xi.copy(), vi, str(st.status[i]), t_goal, msg, info))
+        out.append(Trajectory(t[:k].copy(), xi.copy(), vi, str(st.status[i]), t_goal, msg, info,
+                              engine))
     return out
+
+
+def _msg_velocity_not_finite(t_old, t_new):
+    return f"velocity not finite between t={t_old:.6g} and t={t_new:.6g}"
+
+
+def _msg_left_bound(bound, t_bad):
+    return f"|x| exceeded the bound {bound:.4g} by t={t_bad:.6g}"
+
+
+def _msg_state_not_finite(t_bad):
+    return f"state not finite by t={t_bad:.6g}"
+
+
+def _msg_stalled(budget, t0, t1):
+    return (f"integration stalled: more than {budget} field evaluations between "
+            f"t={t0:.4g} and t={t1:.4g} (stiff or blowing-up field)")
+
+
+def _new_state(t, x0, goal, goal_radius, bound) -> "_State":
+    st = _State(t, len(x0), x0.shape[1], goal, goal_radius, bound)
+    st.xs[:, 0] = x0
+    st.x_end[:] = x0
+    for i in range(len(x0)):
+        st.check_start(i)
+    return st
+
+
+def _run_scipy(f, st, edges, settings, jac):
+    """The windows of :func:`integrate_field` on scipy's solvers: each window's explicit solve
+    of the batch, then the stiff fallback for the starts that stalled (in it or before).
+
+    Returns ``(stiff, stiff_from, fallbacks)``: which starts went to the fallback, from when,
+    and in how many windows.
+    """
+    t = st.t
+    n_starts = len(st.active)
+    fb_method = {"bdf": "BDF", "radau": "Radau"}.get(settings.fallback)
+    fb_tol = settings.fallback_tol_factor
+    # A start whose adaptive solve stalls once stays with the stiff fallback for the rest of its
+    # horizon: a stiff field stalls the explicit solver again in every later window, and
+    # detecting that costs max_evals evaluations each time.
+    stiff = np.zeros(n_starts, bool)
+    stiff_from = np.full(n_starts, np.nan)
+    fallbacks = np.zeros(n_starts, int)  # windows integrated (partly) by the stiff fallback
+
+    def fallback_window(a, b, gave_up):
+        """Window ``a..b`` after its explicit solve: the starts that gave up in it go to the
+        fallback from where they stalled, those that stalled before go on by it."""
+        if not gave_up and not stiff.any():
+            return
+        handover = []
+        for i, t_at, y_at, msg in gave_up:
+            if fb_method is None:
+                st.stop(i, "solver_failed", t_at, y_at, msg)
+            else:
+                stiff[i], stiff_from[i] = True, t_at
+                handover.append((i, t_at, y_at))
+        # starts that stalled in this window go on from their own last accepted state
+        jobs = [([i], t_at, y_at[None]) for i, t_at, y_at in handover]
+        old = np.flatnonzero(st.active & stiff & ~np.isin(np.arange(n_starts), [h[0] for h in handover]))
+        if old.size:
+            jobs.append((old, t[a], st.xs[old, a]))
+        for rows_fb, t0, y0 in jobs:
+            fallbacks[rows_fb] += 1
+            for i, t_at, y_at, msg in _run_group(
+                    f, st, np.asarray(rows_fb), t0, y0, b, fb_method, settings.fallback_max_evals,
+                    settings.rtol * fb_tol, settings.atol * fb_tol, jac):
+                st.stop(i, "solver_failed", t_at, y_at,
+                        f"{msg} ({fb_method}, after the adaptive {settings.method} stalled)")
+
+    for a, b in zip(edges[:-1], edges[1:]):
+        if not st.active.any():
+            break
+        rows = np.flatnonzero(st.active & ~stiff)
+        gave_up = _run_group(f, st, rows, t[a], st.xs[rows, a], b, settings.method,
+                             settings.max_evals, settings.rtol, settings.atol, jac)
+        fallback_window(a, b, gave_up)
+    return stiff, stiff_from, fallbacks
+
+
+def _run_compiled(poly: "Polynomial", st: "_State", edges, settings) -> bool:
+    """All windows of :func:`integrate_field` on the compiled RK45 (:mod:`lfdbench._rk45`),
+    in one call; ``False`` if a start stalled it (or its step size underflowed), and then
+    ``st`` is incomplete."""
+    from . import _rk45
+
+    st_t = np.array(st.t, dtype=float)  # writable contiguous copies: one kernel variant
+    codes = np.zeros(len(st.active), np.int64)
+    code_t = np.zeros((len(st.active), 2))
+    w, gave_up, *_ = _rk45.run_windows(
+        poly.exponents, poly.coef, poly.degree, poly.input_scale, poly.output_scale, st_t,
+        np.asarray(edges, np.int64), 0, np.zeros(len(st.active), np.bool_),
+        int(settings.max_evals), float(settings.rtol), float(settings.atol),
+        np.array(st.goal, dtype=float), -1.0 if st.goal_radius is None else float(st.goal_radius),
+        float(st.bound), st.xs, st.n_kept, st.active, st.t_end, st.x_end, codes, code_t)
+    if gave_up != _rk45.GAVE_UP_NONE:
+        return False
+    enders = {_rk45.END_DIVERGED: "diverged", _rk45.END_NONFINITE_STATE: "nonfinite",
+              _rk45.END_NONFINITE_VELOCITY: "nonfinite"}
+    for i in np.flatnonzero(codes):
+        code = codes[i]
+        if code == _rk45.END_GOAL:
+            st.status[i] = "goal"
+            continue
+        st.status[i] = enders[code]
+        st.messages[i] = (
+            _msg_velocity_not_finite(*code_t[i]) if code == _rk45.END_NONFINITE_VELOCITY
+            else _msg_left_bound(st.bound, code_t[i, 0]) if code == _rk45.END_DIVERGED
+            else _msg_state_not_finite(code_t[i, 0]))
+    return True
 
 
 class _State:
@@ -338,8 +562,7 @@ class _State:
         for r in range(k):
             i = rows[r]
             if hit[r]:
-                self.stop(i, "nonfinite", t_old, y_old[r],
-                          f"velocity not finite between t={t_old:.6g} and t={t_new:.6g}")
+                self.stop(i, "nonfinite", t_old, y_old[r], _msg_velocity_not_finite(t_old, t_new))
                 ended[r] = True
                 continue
             n_ok = m if ok[r].all() else int(np.argmin(ok[r]))
@@ -364,10 +587,9 @@ class _State:
                 t_bad = t[j0 + n_ok] if n_ok < m else t_new
                 bad = S[r, n_ok] if n_ok < m else y_new[r]
                 if np.all(np.isfinite(bad)):
-                    self.stop(i, "diverged", t_at, y_at,
-                              f"|x| exceeded the bound {self.bound:.4g} by t={t_bad:.6g}")
+                    self.stop(i, "diverged", t_at, y_at, _msg_left_bound(self.bound, t_bad))
                 else:
-                    self.stop(i, "nonfinite", t_at, y_at, f"state not finite by t={t_bad:.6g}")
+                    self.stop(i, "nonfinite", t_at, y_at, _msg_state_not_finite(t_bad))
                 ended[r] = True
         return ended
 
@@ -409,8 +631,7 @@ def _march(f, st, rows, t0, y0, b, method, budget, rtol, atol, jac=None):
     Y = np.array(y0, float)
     t_cur, h, calls = float(t0), None, [0]
     explicit = method not in _IMPLICIT
-    stall_msg = (f"integration stalled: more than {budget} field evaluations between "
-                 f"t={t0:.4g} and t={t[b]:.4g} (stiff or blowing-up field)")
+    stall_msg = _msg_stalled(budget, t0, t[b])
     while rows.size and t_cur < t[b]:
         k = len(rows)
         flags = []

@@ -144,12 +144,14 @@ class Method(Parametrised, abc.ABC):
         from .integrate import integrate_field
 
         self._check_fitted()
+        poly = self.polynomial() if callable(self.polynomial) else None
         # checked once here, not on each of the integrator's ~1e3 predict calls
         self._fitted_checked = True
         try:
             return integrate_field(self.predict, x0, t, goal=goal, goal_radius=goal_radius,
                                    bound=bound, settings=integrator,
-                                   jac=self.jacobian if callable(self.jacobian) else None)
+                                   jac=self.jacobian if callable(self.jacobian) else None,
+                                   polynomial=poly)
         finally:
             del self._fitted_checked
 
@@ -157,6 +159,12 @@ class Method(Parametrised, abc.ABC):
     #: ``jacobian(X) -> ndarray (n_points, n_dims, n_dims)``; :meth:`rollout` hands it to the
     #: integrator, whose implicit (stiff) fallback then needs no finite differences
     jacobian = None
+    #: optional: a method whose fitted field is a polynomial defines ``polynomial() ->
+    #: lfdbench.integrate.Polynomial`` (exponents, coefficients, input and output scale),
+    #: the same field as ``predict``; :meth:`rollout` hands it to the integrator, which then
+    #: runs the explicit RK45 solve compiled (scipy's algorithm, the same results to
+    #: rounding; see the README's "Integrator")
+    polynomial = None
 
     def skip(self, task) -> tuple[bool, str | None]:
         """Whether to skip ``task``, and why (benchopt's hook)."""

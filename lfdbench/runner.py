@@ -36,7 +36,7 @@ import numpy as np
 from . import registry, slurm
 from .errors import (ConfigError, ContractError, FitFailed, InvalidDemonstrationError,
                      LfdBenchError, OutputError)
-from .integrate import IntegratorSettings
+from .integrate import ENGINE_COUNTS, IntegratorSettings, compiled_engine_enabled
 from .records import (FULL_DISK_ERRNOS, RECORD_FORMAT, RUN_SCHEMA, CorruptRecordError,
                       artefact_entry, atomic_write_json, atomic_write_npz, check_artefacts,
                       environment_info, job_lock, now_iso, output_error, read_run_record,
@@ -342,6 +342,22 @@ def _run_locked(spec: JobSpec, job_cfg: dict, job_dir: Path, on_stage) -> dict:
     return record
 
 
+def _prepare_engines(models: dict, rec: dict):
+    """Load the compiled RK45 before the evaluation times any rollout, if a model describes
+    its field as a polynomial (``Method.polynomial``) and the engine is on; record what the
+    load took (from numba's disk cache; an empty cache compiles, ~19 s of CPU)."""
+    if not compiled_engine_enabled() or not any(
+            callable(getattr(m, "polynomial", None)) for m in models.values()):
+        return
+    from . import _rk45
+
+    _rk45.warm_up()
+    rec["integrator"]["compiled"] = {
+        "kernel": "lfdbench._rk45 (numba Dormand-Prince RK45, scipy's algorithm)",
+        "numba": _rk45.NUMBA_VERSION, "cache": str(_rk45.cache_folder()),
+        "load_s": _rk45.warm_up_seconds()}
+
+
 def _import_before_fork(spec: JobSpec, job_cfg: dict):
     """Import, in this long-lived process, what every forked job would otherwise import again.
 
@@ -358,6 +374,14 @@ def _import_before_fork(spec: JobSpec, job_cfg: dict):
             registry.get_class(kind, name)
         except Exception:
             pass
+    try:
+        method_cls = registry.get_class("method", spec.method_name)
+        if callable(getattr(method_cls, "polynomial", None)) and compiled_engine_enabled():
+            from . import _rk45
+
+            _rk45.warm_up()  # numba and the compiled RK45, loaded once for every forked job
+    except Exception:
+        pass
     try:
         environment_info()
         _validator()
@@ -630,9 +654,13 @@ def _execute_job_body(spec: JobSpec, job_dir: Path, on_stage, interrupted: list)
         rec["certificate"] = _certificate_summary(fit_info)
 
         stage("evaluating")
+        _prepare_engines(models, rec)
+        engines_before = ENGINE_COUNTS.copy()
         t0 = time.perf_counter()
         result = task.evaluate(models, integrator=integrator, seed=seed)
         rec["timings"]["evaluate_s"] = time.perf_counter() - t0
+        # which engine integrated the evaluation's rollouts (a record, not part of the job hash)
+        rec["integrator"]["engines"] = dict(sorted((ENGINE_COUNTS - engines_before).items()))
         metrics = dict(result.metrics)
         names = task.metric_names()
         if "TrainingTime" in names:

@@ -21,7 +21,7 @@ from typing import Any, ClassVar, Sequence
 import numpy as np
 
 from lfdbench import (Boolean, Check, ConfigError, Demonstration, FitFailed, Interval, Mapping,
-                      Method, Options, String, validate_demos)
+                      Method, Options, Polynomial, String, validate_demos)
 
 from . import lyapunov, sos, tube
 from .basis import MonomialBasis
@@ -396,6 +396,13 @@ class PolynomialVectorField(Method):
         self._check_fitted()
         X = np.atleast_2d(np.asarray(X, float))
         return self.field_(X)
+
+    def polynomial(self) -> Polynomial:
+        """The fitted field as a :class:`lfdbench.Polynomial` (``scale * C^T z(x / scale)``),
+        which the integrator runs compiled."""
+        self._check_fitted()
+        f = self.field_
+        return Polynomial(f.exponents, f.coef, input_scale=f.scale, output_scale=f.scale)
 
     def write_figures(self, demos: Sequence[Demonstration], folder) -> list[Path]:
         """``field.png`` (:func:`.plots.plot_field`) for a 2-D field; none otherwise."""
