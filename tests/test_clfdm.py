@@ -197,3 +197,23 @@ def test_too_few_samples_for_k_is_one_clear_error():
 def test_bad_parameters_raise_config_error(bad):
     with pytest.raises(ConfigError, match=next(iter(bad))):
         CLFDM(**bad).fit(synthetic_demos())
+
+
+@pytest.mark.parametrize("rho_form", ["code", "paper"])
+def test_jacobian_matches_central_differences(fitted, rho_form):
+    """CLFDM.jacobian (and StackedGMR.jacobian, _WSAQF.hessian under it) against central
+    differences of predict, away from the correction's switch and the WSAQF's kinks."""
+    model = CLFDM(**{**fitted.get_params(), "rho_form": rho_form})
+    model.__dict__.update({k: v for k, v in vars(fitted).items() if k.endswith("_")})
+    X = np.random.default_rng(4).uniform(-45, 45, size=(300, 2))
+    J = model.jacobian(X)
+    assert J.shape == (300, 2, 2)
+    h = 1e-5
+    numeric = np.stack([(model.predict(X + h * e) - model.predict(X - h * e)) / (2 * h)
+                        for e in np.eye(2)], axis=2)
+    rel = np.abs(J - numeric).max(axis=(1, 2)) / (np.abs(numeric).max(axis=(1, 2)) + 1e-9)
+    assert np.median(rel) < 1e-7 and np.mean(rel < 1e-5) > 0.97
+    gmr = model.gmr_.jacobian(X)
+    numeric_gmr = np.stack([(model.gmr_(X + h * e) - model.gmr_(X - h * e)) / (2 * h)
+                            for e in np.eye(2)], axis=2)
+    np.testing.assert_allclose(gmr, numeric_gmr, rtol=1e-5, atol=1e-6 * np.abs(numeric_gmr).max())

@@ -361,6 +361,57 @@ class CLFDM(Method):
         lam = np.divide(excess, g2, out=np.zeros_like(excess), where=active)
         return F - lam[:, None] * g
 
+    def jacobian(self, X: np.ndarray) -> np.ndarray:
+        """Jacobians of :meth:`predict`, shape ``(n_points, n_dims, n_dims)``.
+
+        Where the correction is off, the GMR's; where it is on (``u = -lam grad V``,
+        ``lam = excess / |grad V|^2``), ``J_f - grad V (grad lam)^T - lam H`` with ``H`` the
+        Hessian of V. The field is only piecewise smooth (the switch and the WSAQF's
+        ``max(0, .)``): on a switch this is the Jacobian of the side the state is on. The
+        harness integrator's implicit fallback uses it instead of finite differences.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_points, n_dims)
+
+        Returns
+        -------
+        ndarray, shape (n_points, n_dims, n_dims)
+        """
+        self._check_fitted()
+        X = np.asarray(X, float)
+        if X.ndim != 2 or X.shape[1] != self.gmr_.n_dims:
+            raise ValueError(f"X must have shape (n_points, {self.gmr_.n_dims}), got {X.shape}")
+        F = self.gmr_(X)
+        JF = self.gmr_.jacobian(X)
+        g = self.energy_.grad(X)
+        H = self.energy_.hessian(X)
+        g2 = np.einsum("ni,ni->n", g, g)
+        Hg = np.einsum("nij,nj->ni", H, g)
+        excess = np.einsum("ni,ni->n", g, F) + self._rho(X, g2)
+        active = (excess > 0) & (g2 > 0)
+        if not active.any():
+            return JF
+        r2 = np.einsum("ni,ni->n", X, X)
+        safe_g2 = np.where(active, g2, 1.0)
+        if self.rho_form == "code":
+            decay = np.exp(-self.kappa0 * r2)
+            root = np.sqrt(safe_g2)
+            grad_rho = self.rho0 * (2 * self.kappa0 * (decay * root)[:, None] * X
+                                    + ((1.0 - decay) / root)[:, None] * Hg)
+        else:
+            r = np.sqrt(r2)
+            safe_r = np.where(r > 0, r, 1.0)
+            grad_rho = (self.rho0 * self.kappa0 * (np.exp(-self.kappa0 * r) / safe_r)[:, None] * X
+                        / self.energy_scale_)
+        grad_excess = (np.einsum("nji,nj->ni", JF, g) + np.einsum("nij,nj->ni", H, F)
+                       + grad_rho)
+        lam = np.where(active, excess / safe_g2, 0.0)
+        grad_lam = (grad_excess / safe_g2[:, None]
+                    - (2 * excess / safe_g2 ** 2)[:, None] * Hg)
+        correction = g[:, :, None] * grad_lam[:, None, :] + lam[:, None, None] * H
+        return JF - np.where(active[:, None, None], correction, 0.0)
+
     def choices(self) -> dict:
         return {
             "base_regression": "GMR on [x; xdot] (joint GMM by EM, sklearn, k-means init, full "
@@ -425,6 +476,17 @@ class _WSAQF:
         g = 2 * self.priors[0] * PZ[:, 0]
         g += np.einsum("nl,nli->ni", 2 * self.priors[1:] * asym, 2 * PZ[:, 1:] - self.Pmu)
         return g / self.scale
+
+    def hessian(self, X: np.ndarray) -> np.ndarray:
+        """Hessians of V in x, shape ``(N, n, n)`` (where a ``max(0, .)`` term switches on,
+        that of the side the state is on)."""
+        Z, PZ, asym = self._parts(X)
+        D = 2 * PZ[:, 1:] - self.Pmu  # (N, L, n): grad_z of each asymmetric term's argument
+        on = (asym > 0).astype(float)
+        H = np.broadcast_to(2 * self.priors[0] * self.mats[0], (len(Z), self.n_dims, self.n_dims))
+        H = H + np.einsum("nl,nli,nlj->nij", 2 * self.priors[1:] * on, D, D)
+        H = H + np.einsum("nl,lij->nij", 4 * self.priors[1:] * asym, self.mats[1:])
+        return H / self.scale ** 2
 
 
 class _EnergyProblem:

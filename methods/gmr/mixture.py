@@ -137,3 +137,23 @@ class StackedGMR:
         resp /= resp.sum(axis=1, keepdims=True)
         local = (X @ self.gain_w + self.offset).reshape(N, k, n)
         return np.einsum("nk,nki->ni", resp, local)
+
+    def jacobian(self, X: np.ndarray) -> np.ndarray:
+        """Jacobians ``d x' / d x``, shape ``(n_points, n_dims, n_dims)``, at states ``X``.
+
+        ``sum_k h_k A_k + sum_k (A_k x + b_k) (grad h_k)^T`` with
+        ``grad h_k = h_k (grad log p_k - sum_l h_l grad log p_l)`` and
+        ``grad log p_k = -P_k P_k^T (x - mu_k)`` (``P_k`` the precision's Cholesky factor).
+        """
+        N, n, k = len(X), self.n_dims, self.n_components
+        white = (X @ self.white_w - self.white_b).reshape(N, k, n)  # P_k^T (x - mu_k)
+        log_p = self.log_const - 0.5 * np.einsum("nki,nki->nk", white, white)
+        resp = np.exp(log_p - log_p.max(axis=1, keepdims=True))
+        resp /= resp.sum(axis=1, keepdims=True)
+        local = (X @ self.gain_w + self.offset).reshape(N, k, n)
+        prec = self.white_w.reshape(n, k, n).transpose(1, 0, 2)  # (k, n, n): P_k
+        gains = self.gain_w.reshape(n, k, n).transpose(1, 2, 0)  # (k, n, n): A_k
+        grad_log = -np.einsum("kij,nkj->nki", prec, white)  # (N, k, n)
+        grad_log -= np.einsum("nk,nki->ni", resp, grad_log)[:, None, :]
+        return (np.einsum("nk,kij->nij", resp, gains)
+                + np.einsum("nk,nki,nkj->nij", resp, local, grad_log))
