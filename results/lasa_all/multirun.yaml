@@ -1,8 +1,8 @@
 hydra:
   run:
-    dir: ${output_root}/${name}/${lfd_job_id:}
+    dir: ${lfd_output_dir:}/${lfd_job_id:}
   sweep:
-    dir: ${output_root}/${name}
+    dir: ${lfd_output_dir:}
     subdir: ${lfd_job_id:}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -21,7 +21,7 @@ hydra:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
     params:
-      method: glob(*)
+      method: vfp,cvfp,dmp,seds,clfdm
       task.shape: Angle,BendedLine,CShape,DoubleBendedLine,GShape,JShape,JShape_2,Khamesh,LShape,Leaf_1,Leaf_2,Line,Multi_Models_1,Multi_Models_2,Multi_Models_3,Multi_Models_4,NShape,PShape,RShape,Saeghe,Sharpc,Sine,Snake,Spoon,Sshape,Trapezoid,WShape,Worm,Zshape,heee
   help:
     app_name: ${hydra.job.name}
@@ -127,11 +127,12 @@ hydra:
     hydra: []
     task:
     - +experiment=lasa_all
+    - output_root=outputs
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=lasa_all,progress=false
+    override_dirname: +experiment=lasa_all,output_root=outputs,progress=false
     id: ???
     num: ???
     config_name: config
@@ -206,7 +207,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: lasa_all
-output_root: results
+output_root: outputs
 force: false
 retry_failed: false
 timeout_s: 1800
