@@ -103,6 +103,8 @@ def dtw_lower_bound(a: np.ndarray, refs) -> np.ndarray:
     Returns
     -------
     ndarray, shape (len(refs),)
+        0 (no bound claimed) where ``a`` or the reference is empty or the
+        reference has a non-finite sample.
     """
     from scipy.spatial import cKDTree
 
@@ -223,7 +225,8 @@ def grid_starts(x: np.ndarray, n_per_axis: int = 4) -> np.ndarray:
     """Starts on a regular grid over a path's bounding box.
 
     Per axis from ``floor(min)`` to ``ceil(max)`` in ``n_per_axis - 1`` equal
-    steps (the protocol's 4x4 grid over demonstration 1).
+    steps (the protocol's 4x4 grid over demonstration 1), in C order: the last
+    axis varies fastest.
 
     Parameters
     ----------

@@ -148,3 +148,194 @@ def test_min_dtw_with_a_long_parked_path_equals_the_plain_minimum():
                 + rng.normal(0, 20, 2) for _ in range(7)]
         plain = min(dtw_distance(a, b) for b in refs)
         assert min_dtw_distance(a, refs) == plain
+
+
+# -- written against the survivors of the mutation run (tests/MUTATIONS.md) -----------------
+@pytest.mark.parametrize("dims", [2, 3])
+def test_swept_area_of_a_path_leaving_at_45_degrees_is_the_triangle(dims):
+    """demo[k] = (k, 0), rollout[k] = (k, k), k = 0..10: the region between them is the
+    right triangle with legs 10 and 10, area 10 * 10 / 2 = 50 (each quadrilateral is the
+    trapezoid of parallel sides k and k + 1 and width 1, area k + 1/2; sum 100/2). In 3-D the
+    same pair lifted to z = 7 must give the same area (the definition holds in any dimension)."""
+    k = np.arange(11.0)
+    demo = np.stack([k, np.zeros_like(k)], 1)
+    roll = np.stack([k, k], 1)
+    if dims == 3:
+        demo = np.column_stack([demo, np.full_like(k, 7.0)])
+        roll = np.column_stack([roll, np.full_like(k, 7.0)])
+    assert swept_error_area(demo, roll) == pytest.approx(50.0, rel=1e-12)
+    assert swept_error_area(roll, demo) == pytest.approx(50.0, rel=1e-12)
+
+
+def test_swept_area_of_unsigned_integer_paths_is_that_of_the_same_float_paths():
+    """Pixel coordinates as uint8, the demonstration moving towards smaller x: its steps must be
+    taken as signed (-2), not wrapped around (254). Rectangle of length 4 and height 2: area 8."""
+    demo = np.array([[5, 0], [3, 0], [1, 0]], dtype=np.uint8)
+    roll = np.array([[5, 2], [3, 2], [1, 2]], dtype=np.uint8)
+    assert swept_error_area(demo, roll) == pytest.approx(8.0, rel=1e-12)
+    assert swept_error_area(roll, demo) == pytest.approx(8.0, rel=1e-12)
+
+
+def test_grid_default_is_the_protocols_4_per_axis():
+    """The docstring's default: 4 per axis, the protocol's 4x4 grid (16 starts in 2-D)."""
+    x = np.array([[-43.7, -3.1], [0.0, 36.2]])
+    g = grid_starts(x)
+    assert g.shape == (16, 2)
+    assert sorted(set(g[:, 0])) == pytest.approx([-44, -44 + 44 / 3, -44 + 88 / 3, 0])
+
+
+# a = (0,0), (3,4), (6,8) against two samples at the origin: every sample of a is on the warping
+# path, at cost |a_i| = 0, 5, 10, and the path (0,0)-(1,1)-(2,1) pays each once: DTW = 15
+DTW_A = np.array([[0.0, 0.0], [3.0, 4.0], [6.0, 8.0]])
+DTW_B = np.zeros((2, 2))
+
+
+def test_dtw_of_integer_and_read_only_paths():
+    """Integer paths (the C kernel takes doubles) and read-only ones (as the demonstrations
+    are) give the same 15."""
+    assert dtw_distance(DTW_A.astype(int), DTW_B.astype(int)) == 15.0
+    a, b = DTW_A.copy(), DTW_B.copy()
+    a.setflags(write=False)
+    b.setflags(write=False)
+    assert dtw_distance(a, b) == 15.0
+
+
+def test_dtw_max_dist_gives_up_with_inf_beyond_it():
+    """The docstring: past ``max_dist`` the distance is inf; at or below it, the distance."""
+    assert dtw_distance(DTW_A, DTW_B, max_dist=14.0) == np.inf
+    assert dtw_distance(DTW_A, DTW_B, max_dist=16.0) == 15.0
+    assert dtw_distance(DTW_A, DTW_B, max_dist=np.inf) == 15.0
+
+
+def test_min_dtw_computes_a_reference_within_the_bound_margin_of_the_best():
+    """a = (0,0), (10,0). Reference j = a reversed: the path pays 10 at both ends, DTW 20, but
+    every sample of each path coincides with one of the other, so its lower bound is 0 and it
+    is computed first (best = 20). Reference k, the single point p = (5, y): DTW = 2|p| (both
+    samples of a pair with p), set to 20 (1 - 1e-10); its bound (sum over the samples of a
+    of the distance to p) is the same number, within rounding. k beats j by 2e-9, far above
+    rounding, so it must be computed although its bound is within 1e-9 of the best."""
+    from lfdbench.metrics import min_dtw_distance
+
+    a = np.array([[0.0, 0.0], [10.0, 0.0]])
+    ref_j = a[::-1].copy()
+    half = 10.0 * (1 - 1e-10)
+    ref_k = np.array([[5.0, np.sqrt(half ** 2 - 25.0)]])
+    d_j, d_k = dtw_distance(a, ref_j), dtw_distance(a, ref_k)
+    assert d_j == 20.0 and d_k == pytest.approx(20 * (1 - 1e-10), rel=1e-14) and d_k < d_j
+    assert min_dtw_distance(a, [ref_j, ref_k]) == d_k
+    assert min_dtw_distance(a, [ref_k, ref_j]) == d_k
+
+
+def test_min_dtw_skips_a_reference_whose_bound_exceeds_the_best_and_abandons_past_it(monkeypatch):
+    """The documented pruning, counted: a = (0,0) and single-point references, whose DTW is
+    their distance to the origin and equal to their bound. Of (1.5, 0) and (1, 0) only (1, 0)
+    is computed (bound 1.5 > best 1). Then a = (0,0), (10,0) against itself shifted by
+    (0, 0.5) (DTW 0.5 + 0.5 = 1) and against that shifted copy reversed (DTW 2 sqrt(100.25));
+    both bounds are 1 (each sample of the references is 0.5 from a), so both are computed, the
+    second with max_dist = 1, the best so far, and abandoned (inf)."""
+    from lfdbench import metrics
+
+    calls = []
+    real = metrics.dtw_distance
+
+    def spy(a, b, max_dist=None):
+        out = real(a, b, max_dist=max_dist)
+        calls.append((b.tolist(), max_dist, out))
+        return out
+
+    monkeypatch.setattr(metrics, "dtw_distance", spy)
+    origin = np.zeros((1, 2))
+    assert metrics.min_dtw_distance(origin, [np.array([[1.5, 0.0]]), np.array([[1.0, 0.0]])]) == 1.0
+    assert calls == [([[1.0, 0.0]], np.inf, 1.0)]
+    calls.clear()
+    a = np.array([[0.0, 0.0], [10.0, 0.0]])
+    near, far = a + [0.0, 0.5], (a + [0.0, 0.5])[::-1].copy()
+    assert metrics.dtw_lower_bound(a, [near, far]).tolist() == [1.0, 1.0]
+    assert metrics.min_dtw_distance(a, [near, far]) == 1.0
+    assert calls == [(near.tolist(), np.inf, 1.0), (far.tolist(), 1.0, np.inf)]
+
+
+def _block_bound(a, b, block):
+    """The docstring's bound written out sample by sample (the test oracle): the larger of
+    sum_i max(min_j |c_i - b_j| - |a_i - c_i|, 0), c_i the first sample of i's block, and
+    sum_j min_i |a_i - b_j|."""
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    heads = (np.arange(len(a)) // block) * block
+    from_a = sum(max(d[h].min() - np.linalg.norm(a[i] - a[h]), 0.0) for i, h in enumerate(heads))
+    return max(from_a, d.min(axis=0).sum())
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.uint8])
+def test_dtw_lower_bound_values(dtype):
+    """Closed forms of the docstring's bound (also for unsigned pixel coordinates).
+    - a single point (0,0) against (1,0), (2,0), (3,0): sum_j |b_j| = 6, which is the DTW
+      itself (every pair (0, j) is on the path);
+    - a = (1,1), (2,1), (3,1) (one block, head (1,1)) against the point (1,5): the nearest
+      distance of the head is 4, minus |a_i - head| = 0, 1, 2: 4 + 3 + 2 = 9 (> sum_j = 4);
+    - a path against itself: 0, its DTW."""
+    from lfdbench.metrics import dtw_lower_bound
+
+    pt = np.zeros((1, 2), dtype)
+    line = np.array([[1, 0], [2, 0], [3, 0]], dtype)
+    assert dtw_lower_bound(pt, [line]).tolist() == [6.0]
+    assert dtw_distance(pt, line) == 6.0
+    a = np.array([[1, 1], [2, 1], [3, 1]], dtype)
+    assert dtw_lower_bound(a, [np.array([[1, 5]], dtype)]) == pytest.approx([9.0], rel=1e-12)
+    # the same walked backwards against (3,5): head (3,1), the steps back are -1 and -2
+    assert dtw_lower_bound(a[::-1], [np.array([[3, 5]], dtype)]) == pytest.approx([9.0], rel=1e-12)
+    walk = np.round(np.cumsum(np.random.default_rng(2).uniform(0, 3, (40, 2)), axis=0))
+    walk = walk.astype(dtype)
+    assert dtw_lower_bound(walk, [walk]).tolist() == [0.0]
+
+
+def test_dtw_lower_bound_over_blocks_is_the_formula():
+    """A path longer than a block (a_i = (i, 0), i < 40, blocks of _BOUND_BLOCK samples)
+    against the point (0, 10) and a short random path: equal to the formula computed sample by
+    sample (each sample measured from the first sample of its own block)."""
+    from lfdbench.metrics import _BOUND_BLOCK, dtw_lower_bound
+
+    assert 40 > 2 * _BOUND_BLOCK
+    a = np.stack([np.arange(40.0), np.zeros(40)], 1)
+    refs = [np.array([[0.0, 10.0]]),
+            np.cumsum(np.random.default_rng(4).standard_normal((15, 2)), axis=0) + [20.0, 3.0]]
+    got = dtw_lower_bound(a, refs)
+    assert got == pytest.approx([_block_bound(a, b, _BOUND_BLOCK) for b in refs], rel=1e-12)
+    assert got[0] > 10.0 * 40 / 4  # the sample-wise sum dominates the point's own distance
+
+
+def test_dtw_lower_bound_claims_nothing_for_an_empty_or_non_finite_reference():
+    """No bound (0) for an empty reference or one with a non-finite sample, and the references
+    after it still get theirs: (3,4) against a = (0,0), (1,1) (one block, head (0,0)) is
+    (5 - 0) + (5 - |(1,1)|) = 10 - sqrt(2), below its DTW sum_i |a_i - (3,4)| = 5 + sqrt(13)."""
+    from lfdbench.metrics import dtw_lower_bound
+
+    a = np.array([[0.0, 0.0], [1.0, 1.0]])
+    refs = [np.zeros((0, 2)), np.array([[np.nan, 0.0]]), np.array([[np.inf, 0.0]]),
+            np.array([[3.0, 4.0]])]
+    assert dtw_lower_bound(a, refs) == pytest.approx([0, 0, 0, 10 - np.sqrt(2)], rel=1e-12)
+    empty = dtw_lower_bound(np.zeros((0, 2)), refs)
+    assert empty.shape == (4,) and not empty.any()
+
+
+def test_pointwise_error_is_the_mean_distance_of_paired_samples():
+    """a = (1,1), (0,0); b = (4,5), (0,2): distances |(-3,-4)| = 5 and 2, mean 3.5."""
+    a = np.array([[1.0, 1.0], [0.0, 0.0]])
+    b = np.array([[4.0, 5.0], [0.0, 2.0]])
+    assert mean_pointwise_error(a, b) == 3.5
+    assert mean_pointwise_error(b, a) == 3.5
+
+
+def test_grid_starts_come_in_c_order():
+    """Start r of the grid is (axis-0 value r // n, axis-1 value r % n): the last axis varies
+    fastest (the order in which the grid rollouts are stored and numbered)."""
+    x = np.array([[0.0, 0.0], [3.0, 30.0]])
+    g = grid_starts(x, 4)
+    expected = [[i, 10.0 * j] for i in range(4) for j in range(4)]
+    assert g.tolist() == expected
+
+
+@pytest.mark.parametrize("metric", [mean_pointwise_error, swept_error_area])
+def test_paths_of_different_shapes_are_one_clear_error(metric):
+    """Both time-paired metrics name the problem and both shapes."""
+    with pytest.raises(ValueError, match=r"same shape, got \(4, 2\) and \(3, 2\)"):
+        metric(np.zeros((4, 2)), np.ones((3, 2)))
