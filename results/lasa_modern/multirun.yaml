@@ -128,10 +128,13 @@ hydra:
     hydra: []
     task:
     - +experiment=lasa_modern
+    - output_root=outputs
+    - method=clfdm
+    - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=lasa_modern
+    override_dirname: +experiment=lasa_modern,method=clfdm,output_root=outputs,progress=false
     id: ???
     num: ???
     config_name: config
@@ -145,7 +148,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/wt-slurm14b
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -160,7 +163,7 @@ hydra:
     choices:
       experiment: lasa_modern
       task: lasa
-      method: vfp
+      method: clfdm
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
@@ -172,13 +175,24 @@ hydra:
       hydra/output: default
   verbose: false
 method:
-  name: vfp
-  degree: 5
-  path_degree: 1
-  path_pieces: null
-  path_tol: 0.02
-  goal_equilibrium: true
-  ridge: 0.0
+  name: clfdm
+  n_components: 10
+  n_asymmetric: 1
+  w: 0.0001
+  tol_mat_bias: 0.1
+  optimize_priors: true
+  upper_bound_eigenvalue: true
+  rho_form: code
+  rho0: 1.0
+  kappa0: 0.1
+  subsample: 1
+  max_iter: 500
+  tol_stopping: 1.0e-10
+  n_restarts: 1
+  gmm_reg_covar: 1.0e-06
+  gmm_n_init: 1
+  gmm_max_iter: 500
+  seed: null
 task:
   name: lasa
   shape: Angle
@@ -206,10 +220,10 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: lasa_modern
-output_root: results
+output_root: outputs
 force: false
 retry_failed: false
 timeout_s: 1800
 figures: true
 save_rollouts: true
-progress: true
+progress: false

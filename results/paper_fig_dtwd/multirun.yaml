@@ -1,8 +1,8 @@
 hydra:
   run:
-    dir: ${output_root}/${name}/${lfd_job_id:}
+    dir: ${lfd_output_dir:}/${lfd_job_id:}
   sweep:
-    dir: ${output_root}/${name}
+    dir: ${lfd_output_dir:}
     subdir: ${lfd_job_id:}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -21,7 +21,7 @@ hydra:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
     params:
-      method: glob(*)
+      method: vfp,cvfp,dmp,seds,clfdm
       task.shape: Angle,GShape,JShape
   help:
     app_name: ${hydra.job.name}
@@ -127,11 +127,12 @@ hydra:
     hydra: []
     task:
     - +experiment=paper_fig_dtwd
+    - output_root=outputs
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=paper_fig_dtwd,progress=false
+    override_dirname: +experiment=paper_fig_dtwd,output_root=outputs,progress=false
     id: ???
     num: ???
     config_name: config
@@ -206,7 +207,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: paper_fig_dtwd
-output_root: results
+output_root: outputs
 force: false
 retry_failed: false
 timeout_s: 1800

@@ -1,8 +1,8 @@
 hydra:
   run:
-    dir: ${output_root}/${name}/${lfd_job_id:}
+    dir: ${lfd_output_dir:}/${lfd_job_id:}
   sweep:
-    dir: ${output_root}/${name}
+    dir: ${lfd_output_dir:}
     subdir: ${lfd_job_id:}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -10,7 +10,7 @@ hydra:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
     params:
-      method: glob(*)
+      method: vfp,cvfp,dmp,seds,clfdm
   help:
     app_name: ${hydra.job.name}
     header: '${hydra.help.app_name} is powered by Hydra.
@@ -115,11 +115,12 @@ hydra:
     hydra: []
     task:
     - +experiment=paper_table1
+    - output_root=outputs
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=paper_table1,progress=false
+    override_dirname: +experiment=paper_table1,output_root=outputs,progress=false
     id: ???
     num: ???
     config_name: config
@@ -194,7 +195,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: paper_table1
-output_root: results
+output_root: outputs
 force: false
 retry_failed: false
 timeout_s: 1800
