@@ -349,10 +349,7 @@ class CLFDM(Method):
         -------
         ndarray, shape (n_points, n_dims)
         """
-        self._check_fitted()
-        X = np.asarray(X, float)
-        if X.ndim != 2 or X.shape[1] != self.gmr_.n_dims:
-            raise ValueError(f"X must have shape (n_points, {self.gmr_.n_dims}), got {X.shape}")
+        X = self._states(X)
         F = self.gmr_(X)
         g = self.energy_.grad(X)
         g2 = np.einsum("ni,ni->n", g, g)
@@ -360,6 +357,14 @@ class CLFDM(Method):
         active = (excess > 0) & (g2 > 0)  # g = 0 only at the goal, where excess = 0
         lam = np.divide(excess, g2, out=np.zeros_like(excess), where=active)
         return F - lam[:, None] * g
+
+    def _states(self, X: np.ndarray) -> np.ndarray:
+        """``X`` as float states of the fitted dimension, shape (n_points, n_dims)."""
+        self._check_fitted()
+        X = np.asarray(X, float)
+        if X.ndim != 2 or X.shape[1] != self.gmr_.n_dims:
+            raise ValueError(f"X must have shape (n_points, {self.gmr_.n_dims}), got {X.shape}")
+        return X
 
     def jacobian(self, X: np.ndarray) -> np.ndarray:
         """Jacobians of :meth:`predict`, shape ``(n_points, n_dims, n_dims)``.
@@ -378,10 +383,7 @@ class CLFDM(Method):
         -------
         ndarray, shape (n_points, n_dims, n_dims)
         """
-        self._check_fitted()
-        X = np.asarray(X, float)
-        if X.ndim != 2 or X.shape[1] != self.gmr_.n_dims:
-            raise ValueError(f"X must have shape (n_points, {self.gmr_.n_dims}), got {X.shape}")
+        X = self._states(X)
         F = self.gmr_(X)
         JF = self.gmr_.jacobian(X)
         g = self.energy_.grad(X)
