@@ -457,7 +457,6 @@ def warm_up() -> float:
     run_windows(E, C, 1, 1.0, 1.0, tt, np.array([0, 2, 4]), 0, np.zeros(1, np.bool_), 100, 1e-6,
                 1e-6, np.zeros(2), 0.1, np.inf, xs, np.ones(1, np.int64), np.ones(1, np.bool_),
                 np.zeros(1), np.zeros((1, 2)), np.zeros(1, np.int64), np.zeros((1, 2)))
-    evaluate(E, C, 1, 1.0, 1.0, np.ones((2, 2)))
     _WARM["seconds"] = time.perf_counter() - start
     return _WARM["seconds"]
 
