@@ -3,6 +3,7 @@
 defaults:
   - method: vfp
   - task: lasa
+  - override hydra/sweeper: lfdbench  # Hydra's basic sweeper minus a redundant check (hydra_plugins/lfdbench_launcher/sweeper.py)
   - _self_
 
 # Part of a job's identity (and of its folder's hash):

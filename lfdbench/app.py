@@ -30,8 +30,10 @@ def _register_launchers():
     of it an editable install provides; lfdbench's own are registered by name instead."""
     from hydra.core.plugins import Plugins
     from hydra_plugins.lfdbench_launcher.slurm_launcher import SlurmLauncher
+    from hydra_plugins.lfdbench_launcher.sweeper import CheckedSweeper
 
     Plugins.instance().register(SlurmLauncher)
+    Plugins.instance().register(CheckedSweeper)
 
 
 _register_launchers()

@@ -247,9 +247,22 @@ def check_sweep(config) -> int:
 
     Raises :class:`InvalidJobsError` before anything is written.
     """
+    _CHECKED_JOBS.clear()
     jobs, problems, n_jobs = sweep_job_configs(config)
     for cfg in jobs:
         problems += job_problems(cfg)
     if problems:
         raise InvalidJobsError(problems, n_jobs)
+    _CHECKED_JOBS.update(tuple(job) for job in sweep_job_overrides(config))
     return n_jobs
+
+
+#: the overrides of every job the last :func:`check_sweep` passed
+_CHECKED_JOBS: set = set()
+
+
+def sweep_jobs_checked(batch) -> bool:
+    """Whether :func:`check_sweep` has passed every job of ``batch`` (lists of overrides),
+    so that the sweeper need not compose them again to check them
+    (``hydra_plugins.lfdbench_launcher.sweeper``)."""
+    return bool(batch) and all(tuple(job) in _CHECKED_JOBS for job in batch)

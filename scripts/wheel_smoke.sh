@@ -45,4 +45,8 @@ PY
 "$work/venv/bin/lfdbench" method=vfp task.horizon_factor=3 figures=false output_root="$work/out" >/dev/null
 ls "$work"/out/vfp__lasa_Angle-v2/*/run.json >/dev/null
 "$work/venv/bin/lfdbench" report "$work/out/vfp__lasa_Angle-v2" >/dev/null
+# a sweep: lfdbench's sweeper (conf/hydra/sweeper/lfdbench.yaml) from the wheel
+"$work/venv/bin/lfdbench" -m method=vfp task.shape=Angle,Line task.horizon_factor=3 figures=false \
+    output_root="$work/out" name=sweep >/dev/null
+[ "$(ls "$work"/out/sweep/*/run.json | wc -l)" -eq 2 ]
 echo "wheel smoke test: 1 passed, 0 failed"
