@@ -57,15 +57,15 @@ def min_dtw_distance(a: np.ndarray, refs) -> float:
     best distance so far is not computed, and one that is computed is abandoned
     once it cannot beat it (dtaidistance's ``max_dist``). On a 30 T grid rollout
     that never reaches the goal (tens of thousands of samples) this leaves about
-    one full DTW of the seven.
+    one full DTW of the seven. A reference whose distance is NaN (a non-finite sample) is
+    ignored: inf if no distance is finite.
 
     Parameters
     ----------
     a : ndarray, shape (n_a, n_dims)
     refs : sequence of ndarray, each (n_b, n_dims)
     """
-    a = np.asarray(a, float)
-    refs = [np.asarray(b, float) for b in refs]
+    refs = list(refs)  # the callees convert a and the references to float arrays
     bounds = dtw_lower_bound(a, refs) if len(refs) > 1 else np.zeros(len(refs))
     best = np.inf
     for k in np.argsort(bounds, kind="stable"):
@@ -103,14 +103,14 @@ def dtw_lower_bound(a: np.ndarray, refs) -> np.ndarray:
     Returns
     -------
     ndarray, shape (len(refs),)
-        0 (no bound claimed) where ``a`` or the reference is empty or the
-        reference has a non-finite sample.
+        0 (no bound claimed) where ``a`` or the reference is empty or has a
+        non-finite sample.
     """
     from scipy.spatial import cKDTree
 
     a = np.asarray(a, float)
     n_a = len(a)
-    if n_a == 0:
+    if n_a == 0 or not np.all(np.isfinite(a)):  # (cKDTree refuses a non-finite a)
         return np.zeros(len(refs))
     heads = np.arange(0, n_a, _BOUND_BLOCK)
     block_of = np.arange(n_a) // _BOUND_BLOCK
@@ -118,9 +118,8 @@ def dtw_lower_bound(a: np.ndarray, refs) -> np.ndarray:
     to_head = np.linalg.norm(a - a[heads][block_of], axis=1)
     tree_a = cKDTree(a)
     out = np.empty(len(refs))
-    for k, b in enumerate(refs):
-        b = np.asarray(b, float)
-        if len(b) == 0 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+    for k, b in enumerate(refs):  # cKDTree converts b
+        if len(b) == 0 or not np.all(np.isfinite(b)):
             out[k] = 0.0
             continue
         head_nn = cKDTree(b).query(a[heads])[0]
@@ -143,7 +142,7 @@ def discrete_frechet(a: np.ndarray, b: np.ndarray) -> float:
     a : ndarray, shape (n_a, n_dims)
     b : ndarray, shape (n_b, n_dims)
     """
-    return float(discrete_frechet_batch(np.asarray(a, float)[None], np.asarray(b, float)[None])[0])
+    return float(discrete_frechet_batch(np.asarray(a)[None], np.asarray(b)[None])[0])  # casts there
 
 
 def discrete_frechet_batch(A: np.ndarray, B: np.ndarray) -> np.ndarray:

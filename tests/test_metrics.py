@@ -317,6 +317,22 @@ def test_dtw_lower_bound_claims_nothing_for_an_empty_or_non_finite_reference():
     assert empty.shape == (4,) and not empty.any()
 
 
+def test_a_path_with_a_non_finite_sample_gets_no_bound_and_min_dtw_still_answers():
+    """A non-finite sample of ``a`` claims no bound against any reference (0, as the docstring
+    says) instead of failing in the nearest-neighbour tree. ``min_dtw_distance`` ignores a
+    reference whose distance is NaN: inf when none is finite; against a NaN reference and
+    (3,4), the path (0,0), (1,1) gets its DTW to (3,4), sum_i |a_i - (3,4)| = 5 + sqrt(13)."""
+    from lfdbench.metrics import dtw_lower_bound, min_dtw_distance
+
+    bad = np.array([[0.0, 0.0], [np.nan, 1.0]])
+    refs = [np.array([[3.0, 4.0]]), np.array([[1.0, 0.0]])]
+    assert dtw_lower_bound(bad, refs).tolist() == [0.0, 0.0]
+    assert min_dtw_distance(bad, refs) == np.inf
+    good = np.array([[0.0, 0.0], [1.0, 1.0]])
+    assert min_dtw_distance(good, [np.array([[np.nan, 0.0]]), np.array([[3.0, 4.0]])]) == \
+        pytest.approx(5 + np.sqrt(13), rel=1e-12)
+
+
 def test_pointwise_error_is_the_mean_distance_of_paired_samples():
     """a = (1,1), (0,0); b = (4,5), (0,2): distances |(-3,-4)| = 5 and 2, mean 3.5."""
     a = np.array([[1.0, 1.0], [0.0, 0.0]])
