@@ -248,6 +248,13 @@ def test_task_class_defaults_are_the_protocol():
     assert sig["goal_radius"].default == 1.0
     assert sig["horizon_factor"].default == 30.0
     assert sig["grid_per_axis"].default == 4
+    # the values an instance built without arguments really gets (the signature alone can
+    # differ from what the constructor runs, e.g. behind a wrapper); Angle: the paper's table
+    task = LASA()
+    assert task.shape == "Angle" and task.reference_table() is not None
+    assert tuple(task.train) == (1, 2, 3, 4) and tuple(task.test) == (5, 6, 7)
+    assert (task.goal_radius, task.horizon_factor, task.grid_per_axis) == (1.0, 30.0, 4)
+    assert task.divergence_factor == 1e3
 
 
 def test_shipped_task_config_is_the_protocol():
@@ -631,6 +638,11 @@ def test_rollout_arrays_are_the_documented_keys_and_times(decay_result):
         assert a[f"long/demo{i}/x"].shape == (len(t_long), 2)
     for k in range(16):
         expected |= {f"grid/{k}/t", f"grid/{k}/x"}
+        # grid rollout k: s_k e^{-t} on demonstration 1's 30 T grid, stopped at the ball
+        t_grid = a[f"grid/{k}/t"]
+        np.testing.assert_allclose(t_grid, long_times(DEMOS[0])[:len(t_grid)], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a[f"grid/{k}/x"], decay_path(GRID[k], t_grid),
+                                   rtol=RTOL, atol=1e-6)
     assert set(a) == expected
     np.testing.assert_array_equal(a["grid/starts"], GRID)
 
@@ -758,3 +770,143 @@ def test_every_rollout_uses_the_integrator_settings_given_to_evaluate(task):
     settings = IntegratorSettings(method="DOP853", rtol=1e-8, atol=1e-8)
     task.evaluate({"main": Spy().fit(task.fit_sets()["main"])}, integrator=settings)
     assert len(seen) == 15 and all(s is settings for s in seen)
+
+
+# -- stopped rollouts of every kind, and the notes that say why ---------------------------------
+class _Scripted(Decay):
+    """x' = -x integrated for real, then the statuses and infos a method's rollouts may report
+    set by hand: the task's counting is under test here, not how the integrator stops."""
+
+    def __init__(self, long_status=None, fallback=()):
+        self.long_status = dict(long_status or {})  # demo name -> status of its long rollout
+        self.fallback = set(fallback)  # ("repro" | "long", demo name) or ("grid", k)
+
+    @staticmethod
+    def _demo_of(x0):
+        return next(d.name for d in DEMOS if np.array_equal(d.x[0], x0))
+
+    def rollout(self, x0, t, **kwargs):
+        import dataclasses
+
+        trajs = super().rollout(x0, t, **kwargs)
+        out = []
+        for k, (start, tr) in enumerate(zip(np.asarray(x0), trajs)):
+            if len(x0) > 1:
+                key = ("grid", k)
+            else:
+                key = ("long" if kwargs.get("goal_radius") else "repro", self._demo_of(start))
+            if key[0] == "long" and key[1] in self.long_status:
+                tr = dataclasses.replace(tr, status=self.long_status[key[1]], t_goal=None)
+            if key in self.fallback:
+                tr = dataclasses.replace(tr, info={**tr.info, "fallback_windows": [3]})
+            out.append(tr)
+        return out
+
+
+def test_nonfinite_and_solver_failed_long_rollouts_count_as_stopped(task):
+    """DivergedRollouts counts the rollouts that "stopped at the bound, with a non-finite value,
+    or because the integrator gave up" (PROTOCOL.md, Diagnostics): long rollouts of demos 1, 2
+    reported "nonfinite" and of demos 3, 4 "solver_failed", every other rollout of x' = -x
+    ending as it does (reproductions to T_i, long and grid rollouts in the ball), give 4/30; a stopped rollout "counts as not reaching the goal": 3/7.
+    The record says why: the 2 that stalled the integrator are named in the notes with the
+    run's own budget (max_evals = 1234 in windows = 24, BDF then 5678, not the defaults), and
+    the 3 rollouts that the stiff fallback integrated (reproductions of demos 6 and 7, grid
+    start 0) in another note."""
+    from lfdbench import IntegratorSettings
+
+    model = _Scripted(long_status={"demo1": "nonfinite", "demo2": "nonfinite",
+                                   "demo3": "solver_failed", "demo4": "solver_failed"},
+                      fallback={("repro", "demo6"), ("repro", "demo7"), ("grid", 0)})
+    settings = IntegratorSettings(max_evals=1234, windows=24, fallback_max_evals=5678)
+    res = task.evaluate({"main": model.fit(task.fit_sets()["main"])}, integrator=settings)
+    m = res.metrics
+    assert m["DivergedRollouts"] == "4/30"
+    assert m["NumberReachedGoal"] == "3/7"
+    assert [res.details["long"][f"demo{i}"]["status"] for i in range(1, 8)] == [
+        "nonfinite", "nonfinite", "solver_failed", "solver_failed", "goal", "goal", "goal"]
+    note = res.notes["DivergedRollouts"]
+    assert note.startswith("2 of these stalled the integrator")
+    assert "more than 1234 field evaluations in one of the 24 windows" in note
+    assert "then more than 5678 for BDF" in note
+    assert res.notes["Integration"].startswith("3 of the 30 rollouts")
+    assert set(res.notes) == {"DivergedRollouts", "Integration"}
+
+
+class _TimedNaN(Decay):
+    """A time-indexed method (its own rollout, like DMP): the closed form x0 e^{-t} with its
+    velocity -x, except a NaN velocity at one sample of demonstration 1's reproduction."""
+
+    time_indexed = True
+
+    def rollout(self, x0, t, **kwargs):
+        trajs = super().rollout(x0, t, **kwargs)
+        if kwargs.get("goal_radius") is None and np.array_equal(x0[0], DEMOS[0].x[0]):
+            xdot = trajs[0].xdot.copy()
+            xdot[5] = np.nan
+            trajs[0].xdot = xdot
+        return trajs
+
+
+def test_an_average_over_a_non_finite_value_is_infinite(task):
+    """PROTOCOL.md, Metrics: "An average over reproductions that includes a non-finite value
+    is recorded as infinite" (not NaN): demonstration 1's velocity error is NaN, so
+    TrainingVelocityError (demos 1-4) is inf; TestVelocityError (demos 5-7) and the position
+    errors keep their x' = -x values (_decay_per_demo)."""
+    res = task.evaluate({"main": _TimedNaN().fit(task.fit_sets()["main"])})
+    m, per = res.metrics, _decay_per_demo()
+    assert math.isnan(res.details["reproduction"]["demo1"]["velocity_error"])
+    assert m["TrainingVelocityError"] == math.inf
+    assert m["TestVelocityError"] == pytest.approx(
+        np.mean([per[f"demo{i}"]["vel"] for i in (5, 6, 7)]), rel=RTOL)
+    assert m["TrainingTrajectoryError"] == pytest.approx(
+        np.mean([per[f"demo{i}"]["traj"] for i in (1, 2, 3, 4)]), rel=RTOL)
+
+
+def test_stopped_reproductions_are_named_in_the_notes(logistic_result):
+    """"The record says why" (PROTOCOL.md, The bound): under x' = -x (1 - |x| / R) the
+    reproductions of demos 1, 5 and 7 leave the bound before T_i (as counted in
+    test_diverged_rollouts_count_reproduction_long_and_grid), and the note on the trajectory
+    errors names them, in demonstration order, with the first one's status."""
+    t, model, res = logistic_result
+    exp = _logistic_expectations(model.R, 4.0 * EXTENT)
+    stopped = [n for n, e in exp.items() if e["repro_diverged"]]
+    assert stopped == ["demo1", "demo5", "demo7"]
+    note = res.notes["TrainingTrajectoryError"]
+    assert note.startswith("reproduction rollouts of demo1, demo5, demo7 stopped (diverged)")
+
+
+def test_grid_per_axis_sets_the_grid_and_the_rollout_count(mp_module):
+    """grid_per_axis = 3: a 3 x 3 grid over demonstration 1's bounding box, floor(min) to
+    ceil(max) in two equal steps: x in {-21, -7.5, 6}, y in {-4, 3.5, 11}; x' = -x brings all
+    9 to the ball, and DivergedRollouts counts over 7 + 7 + 9 = 23 rollouts."""
+    t = make_task(mp_module, grid_per_axis=3)
+    res = t.evaluate({"main": Decay().fit(t.fit_sets()["main"])})
+    expected = [[x, y] for x in (-21.0, -7.5, 6.0) for y in (-4.0, 3.5, 11.0)]
+    np.testing.assert_array_equal(res.arrays["grid/starts"], expected)
+    assert len(res.details["grid"]) == 9
+    assert res.metrics["GridFractionReachedGoal"] == 1.0
+    assert res.metrics["DivergedRollouts"] == "0/23"
+
+
+@pytest.mark.parametrize("n_lines", [D1_N, 41])
+def test_frechet_with_one_or_two_sample_counts(monkeypatch, n_lines):
+    """The real dataset's demonstrations all have the same number of samples (1000), which
+    takes the batched Frechet computation, other counts the pairwise one: both are the same
+    definition (Eiter and Mannila 1994), so FrechetDistance is the mean over the 7 of the
+    distance between each demonstration and its x' = -x reproduction x0 e^{-t}. Here
+    demonstration 1 (61 samples) and six straight lines (LINES' starts and durations) of
+    ``n_lines`` samples: one count (61) or two (61 and 41)."""
+    demos = [DEMOS[0]]
+    for i in range(2, 8):
+        x0, T, _ = LINES[i]
+        t = np.linspace(0.0, T, n_lines)
+        x = np.array(x0)[None] * (1.0 - t / T)[:, None]
+        demos.append(Demonstration(t, x, np.repeat((-np.array(x0) / T)[None], n_lines, axis=0),
+                                   name=f"demo{i}"))
+    monkeypatch.setattr(lasa_module, "_read_shape", lambda shape: (tuple(demos), "synthetic"))
+    t = LASA(shape="Angle").load()
+    res = t.evaluate({"main": Decay().fit(t.fit_sets()["main"])})
+    expected = [_frechet(d.x, decay_path(d.x[0], rel_t(d))) for d in demos]
+    for d, value in zip(demos, expected):
+        assert res.details["reproduction"][d.name]["frechet"] == pytest.approx(value, rel=RTOL)
+    assert res.metrics["FrechetDistance"] == pytest.approx(np.mean(expected), rel=RTOL)
