@@ -2,7 +2,8 @@
 
 Every setting of the composed default config either moves ``job_hash`` or is declared
 execution-only in ``runner.EXECUTION_KEYS``; ``force`` and ``retry_failed`` really rerun; a
-record is never reused for another integrator.
+record is never reused for another integrator. The unit tests at the end pin the helpers'
+contracts one by one (written for the survivors of the runner.py mutation run, tests/MUTATIONS.md).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from omegaconf import OmegaConf
 
 from lfdbench import registry, runner
 from lfdbench.configs import register_plugin_configs
+from lfdbench.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 # method/<name> and task/<name> configs are generated from the plugins' constructors
@@ -113,6 +115,35 @@ def test_an_added_parameter_at_its_declared_default_leaves_the_identity_unchange
         assert runner.job_hash(changed_cfg) != runner.job_hash(cfg)
 
 
+def test_a_task_parameter_added_at_its_default_leaves_the_identity_unchanged(monkeypatch):
+    """``added_params`` holds for tasks as for methods: a config from before the parameter
+    existed and one with it at its declared default share hash and folder. LASA's
+    ``divergence_factor`` plays the added parameter: "before" its generated config lacks it."""
+    from lfdbench import configs
+
+    lasa = registry.get_class("task", "lasa")
+    cfg = composed("vfp", "lasa")
+    assert cfg["task"]["divergence_factor"] == 1e3 and not lasa.added_params
+    real = configs.config_node
+
+    def before_it_existed(kind, cls):
+        node = real(kind, cls)
+        if cls is lasa:
+            del node["divergence_factor"]
+        return node
+
+    before = copy.deepcopy(cfg)
+    del before["task"]["divergence_factor"]
+    monkeypatch.setattr(configs, "config_node", before_it_existed)
+    published = (runner.job_id(before), runner.job_hash(before))
+    monkeypatch.setattr(configs, "config_node", real)
+    monkeypatch.setattr(lasa, "added_params", {"divergence_factor": 1e3})
+    assert (runner.job_id(cfg), runner.job_hash(cfg)) == published
+    other = copy.deepcopy(cfg)
+    other["task"]["divergence_factor"] = 1e4
+    assert runner.job_hash(other) != published[1]
+
+
 def test_every_committed_record_reproduces_its_id_and_hash():
     """A rerun of a published experiment finds its records (same folders, reused)."""
     import json
@@ -151,8 +182,8 @@ def test_execution_keys_are_real_settings():
 @pytest.fixture
 def counted(monkeypatch):
     """Replace the job body by a quick one that writes a real record and counts its runs;
-    ``status`` says what the next run records."""
-    state = {"runs": 0, "status": "ok"}
+    ``status`` (and ``failure_kind``, for a failure) says what the next run records."""
+    state = {"runs": 0, "status": "ok", "failure_kind": "exception"}
 
     def fake_execute(job_cfg, job_dir, *, on_stage=None):
         import time
@@ -161,7 +192,7 @@ def counted(monkeypatch):
         rec = runner._base_record(job_cfg)
         rec["status"] = state["status"]
         if state["status"] == "failed":
-            rec.update(failure_kind="exception", error="deliberate")
+            rec.update(failure_kind=state["failure_kind"], error="deliberate")
         rec["metrics"] = {"run": state["runs"]}
         return runner._finish(rec, Path(job_dir), time.time())
 
@@ -217,6 +248,70 @@ def test_a_record_is_not_reused_for_another_integrator(counted, tmp_path):
         assert rec["job_hash"] == runner.job_hash(other) != runner.job_hash(cfg)
 
 
+def test_without_force_and_retry_failed_keys_a_record_is_reused(counted, tmp_path):
+    """Both settings default to false where a config leaves them out (the Python API): a
+    finished record is reused, a failed one is final."""
+    cfg = _cfg()
+    del cfg["force"], cfg["retry_failed"]
+    runner.run_job(cfg, tmp_path / "ok")
+    assert runner.run_job(cfg, tmp_path / "ok")["_reused"] is True
+    counted["status"] = "failed"
+    runner.run_job(cfg, tmp_path / "failed")
+    assert runner.run_job(cfg, tmp_path / "failed")["_reused"] is True
+    assert runner.reusable_record(cfg, tmp_path / "failed")["status"] == "failed"
+    assert counted["runs"] == 2
+
+
+@pytest.mark.parametrize("kind", ["OutputError", "cancelled"])
+def test_an_output_error_or_cancelled_record_is_redone_without_retry_failed(counted, tmp_path,
+                                                                           kind):
+    """Neither is the job's result (an old-style failure to write, a job SLURM cancelled), so a
+    plain rerun redoes it, where any other failed record is final (the test above)."""
+    counted.update(status="failed", failure_kind=kind)
+    runner.run_job(_cfg(), tmp_path / "job")
+    assert runner.finished_record(tmp_path / "job")["failure_kind"] == kind
+    assert runner.reusable_record(_cfg(), tmp_path / "job") is None
+    counted["status"] = "ok"
+    rec = runner.run_job(_cfg(), tmp_path / "job")
+    assert counted["runs"] == 2 and rec["status"] == "ok" and not rec.get("_reused")
+
+
+def test_a_record_of_another_task_version_is_not_reused(counted, tmp_path):
+    """Same settings, but the record names another task id (written by an older task version
+    or dataset): the job is redone, since the id is part of what the record measured."""
+    from lfdbench.records import atomic_write_json, read_run_record
+
+    cfg = _cfg()
+    first = runner.run_job(cfg, tmp_path / "job")
+    assert first["task"]["id"] == runner.JobSpec.from_config(cfg).task_id == "lasa/Angle-v2"
+    rec = read_run_record(tmp_path / "job" / "run.json")
+    rec["task"]["id"] = "lasa/Angle-v1"
+    atomic_write_json(tmp_path / "job" / "run.json", rec)
+    assert runner.reusable_record(cfg, tmp_path / "job") is None
+    again = runner.run_job(cfg, tmp_path / "job")
+    assert counted["runs"] == 2 and not again.get("_reused")
+    assert again["task"]["id"] == "lasa/Angle-v2" and again["job_hash"] == first["job_hash"]
+
+
+def test_reusable_record_answers_as_run_job_would_without_running(counted, tmp_path):
+    """What the SLURM launcher asks before it submits a job: the record run_job would reuse."""
+    job = tmp_path / "job"
+    assert runner.reusable_record(_cfg(), job) is None  # nothing there yet
+    first = runner.run_job(_cfg(), job)
+    rec = runner.reusable_record(_cfg(), str(job))  # a path as text works too
+    assert rec["_reused"] is True and rec["metrics"] == first["metrics"] == {"run": 1}
+    assert runner.reusable_record(_cfg(force=True), job) is None
+    assert runner.reusable_record(_cfg(retry_failed=True), job)["_reused"] is True  # it is ok
+    other = _cfg()
+    other["integrator"]["rtol"] = 1e-8
+    assert runner.reusable_record(other, job) is None
+    counted["status"] = "failed"
+    runner.run_job(_cfg(force=True), job)
+    assert runner.reusable_record(_cfg(), job)["status"] == "failed"  # a failure is final ...
+    assert runner.reusable_record(_cfg(retry_failed=True), job) is None  # ... unless retried
+    assert counted["runs"] == 2  # the answers ran nothing
+
+
 def test_real_job_rerun_with_toy_plugin(toy_plugin, tmp_path):
     """End to end with a real fit and evaluation (toy linear field, short horizon): reuse, a
     different integrator reruns, retry_failed reruns a failed job."""
@@ -238,3 +333,141 @@ def test_real_job_rerun_with_toy_plugin(toy_plugin, tmp_path):
     assert runner.run_job(bad, tmp_path / "bad")["_reused"] is True
     retried = runner.run_job({**bad, "retry_failed": True}, tmp_path / "bad")
     assert not retried.get("_reused") and retried["status"] == "failed"
+
+
+# -- the execution settings' checks, unit by unit (issue #20's runner.py mutation run) ---------
+# Each message starts with the key as the user typed it (``name``, ``timeout_s``, ``force``) and
+# names the rule broken; the end-to-end forms are in test_bad_input.py and test_reliability.py.
+@pytest.mark.parametrize("name", [None, "run", "a/b/c", "my run", "v1.2", "..hidden", "a-b_c"])
+def test_check_output_name_accepts_relative_folder_names(name):
+    runner.check_output_name(name)  # a space or a leading ".." inside a part is an ordinary name
+
+
+@pytest.mark.parametrize("name,rule", [
+    (5, "must be a non-empty folder name"),
+    ("", "must be a non-empty folder name"),
+    ("a\x00b", "must not contain control characters or backslashes"),
+    ("a\x1fb", "must not contain control characters or backslashes"),
+    ("a\x7fb", "must not contain control characters or backslashes"),  # DEL is one too
+    ("a\\b", "must not contain control characters or backslashes"),
+    ("/abs/path", "must be a folder name relative to output_root"),
+    ("~/x", "must be a folder name relative to output_root"),
+    ("~x", "must be a folder name relative to output_root"),
+    ("a//b", "must stay inside output_root"),
+    ("a/", "must stay inside output_root"),
+    ("a/./b", "must stay inside output_root"),
+    (".", "must stay inside output_root"),
+    ("a/../b", "must stay inside output_root"),
+    ("..", "must stay inside output_root"),
+], ids=repr)
+def test_check_output_name_names_the_rule_a_bad_name_breaks(name, rule):
+    with pytest.raises(ConfigError) as err:
+        runner.check_output_name(name)
+    assert str(err.value).startswith(f"name {rule}") and str(err.value).endswith(f"got {name!r}")
+
+
+@pytest.mark.parametrize("timeout", [0, 0.0, 0.5, 3600, runner.MAX_TIMEOUT_S])
+def test_check_execution_keys_accepts_time_limits_from_0_to_30_days(timeout):
+    assert runner.MAX_TIMEOUT_S == 30 * 24 * 3600
+    runner.check_execution_keys({"timeout_s": timeout})
+
+
+@pytest.mark.parametrize("timeout", [True, "5", -1, -1e-9, runner.MAX_TIMEOUT_S * (1 + 1e-9),
+                                     1e300, float("inf"), float("nan")], ids=repr)
+def test_check_execution_keys_rejects_other_time_limits(timeout):
+    with pytest.raises(ConfigError) as err:
+        runner.check_execution_keys({"timeout_s": timeout})
+    message = str(err.value)
+    assert message.startswith("timeout_s must be a number of seconds from 0") and \
+        message.endswith(f"got {timeout!r}")
+
+
+def test_check_execution_keys_checks_the_name():
+    runner.check_execution_keys({"name": "sweeps/a"})
+    with pytest.raises(ConfigError, match="^name must stay inside output_root"):
+        runner.check_execution_keys({"name": "../escape"})
+
+
+@pytest.mark.parametrize("key", ["force", "retry_failed", "figures", "save_rollouts"])
+def test_check_execution_keys_wants_each_switch_true_or_false(key):
+    for value in (True, False, None):
+        runner.check_execution_keys({key: value})
+    for value in ("yes", 1, 0):
+        with pytest.raises(ConfigError) as err:
+            runner.check_execution_keys({key: value})
+        assert str(err.value) == f"{key} must be true or false, got {value!r}"
+    runner.check_execution_keys({})  # nothing set: every setting at its default
+
+
+def test_exit_code_for_gives_each_failure_kind_its_documented_code():
+    """lfdbench/errors.py's codes: the ones EXIT_CODES names, FitFailed's for every
+    ``fit_failed:<status>``, 0 for no failure and 1 for any other kind."""
+    from lfdbench.errors import ContractError, FitFailed, InvalidDemonstrationError, OutputError
+
+    assert runner.exit_code_for(None) == 0
+    assert runner.exit_code_for("invalid_config") == ConfigError.exit_code == 2
+    assert runner.exit_code_for("InvalidDemonstrationError") == \
+        InvalidDemonstrationError.exit_code == 3
+    assert runner.exit_code_for("ContractError") == ContractError.exit_code == 4
+    assert runner.exit_code_for("OutputError") == OutputError.exit_code == 6
+    for status in ("infeasible", "solver_inaccurate", ""):
+        assert runner.exit_code_for(f"fit_failed:{status}") == FitFailed.exit_code == 5
+    for kind in ("exception", "timeout", "cancelled", "diverged", "fit_failed", "FIT_FAILED:x"):
+        assert runner.exit_code_for(kind) == 1, kind
+
+
+# -- identity helpers --------------------------------------------------------------------------
+def test_split_plugin_cfg_returns_the_name_and_a_copy_of_the_rest():
+    node = {"name": "vfp", "degree": 3}
+    assert runner.split_plugin_cfg(node, "method") == ("vfp", {"degree": 3})
+    assert node == {"name": "vfp", "degree": 3}  # the caller's config is left alone
+
+
+@pytest.mark.parametrize("node,message", [
+    (None, "method config has no 'name' (choose one with method=NAME)"),
+    ({}, "method config has no 'name' (choose one with method=NAME)"),
+    ({"degree": 3}, "method config has no 'name' (choose one with method=NAME)"),
+    ({"name": 3}, "method.name must be a string, got 3"),
+    ({"name": None}, "method.name must be a string, got None"),
+])
+def test_split_plugin_cfg_names_a_missing_or_wrong_name(node, message):
+    with pytest.raises(ConfigError) as err:
+        runner.split_plugin_cfg(node, "method")
+    assert str(err.value) == message
+
+
+def test_a_partial_plugin_config_gets_the_identity_of_the_full_one():
+    """_with_defaults: a method or task given by name only (the Python API) is filled in with
+    the constructor defaults, which the generated configs hold, so both share a folder."""
+    cfg = composed("vfp", "lasa")
+    partial = {**cfg, "method": {"name": "vfp"}, "task": {"name": "lasa"}}
+    assert runner.JobSpec.from_config(partial).cfg["method"] == cfg["method"]
+    assert runner.job_id(partial) == runner.job_id(cfg)
+    assert runner.job_hash(partial) == runner.job_hash(cfg)
+
+
+def test_a_job_id_is_one_safe_folder_name_even_for_odd_or_missing_names():
+    """<method>__<task id>__<hash>: characters other than letters, digits, '-', '_', '.'
+    become '_'; a missing name reads 'unknown'; an invalid task (no task id) gives its name."""
+    cfg = composed("vfp", "lasa")
+    digest = runner.job_hash(cfg)
+    assert runner.job_id(cfg) == f"vfp__lasa_Angle-v2__{digest}"
+    odd = {**cfg, "method": {"name": "my method/../x"}}  # an unknown plugin: taken as given
+    spec = runner.JobSpec.from_config(odd)
+    assert spec.id == f"my_method_.._x__lasa_Angle-v2__{spec.hash}" and "/" not in spec.id
+    no_names = {**cfg, "method": {"degree": 2}, "task": {"shape": "Angle"}}
+    spec = runner.JobSpec.from_config(no_names)
+    assert spec.task_id is None and spec.id == f"unknown__unknown__{spec.hash}"
+    bad_task = copy.deepcopy(cfg)
+    bad_task["task"]["shape"] = "NoSuchShape"
+    spec = runner.JobSpec.from_config(bad_task)
+    assert spec.task_id is None and spec.id == f"vfp__lasa__{spec.hash}"
+    assert spec.hash != digest
+
+
+def test_same_value_needs_the_same_type_as_well_as_equality():
+    """An added parameter is left out of the identity only at its declared default itself:
+    ``True`` or ``1`` for a default ``1.0`` is another setting (True == 1 == 1.0 in Python)."""
+    assert runner._same_value(0.01, 0.01) and runner._same_value(None, None)
+    assert not runner._same_value(1, 1.0) and not runner._same_value(True, 1)
+    assert not runner._same_value(0.0, None) and not runner._same_value(0.01, 0.1)
