@@ -3,7 +3,7 @@
 Before a sweep starts, lfdbench's callback (:func:`lfdbench.validate.check_sweep`) composes
 every job and reports every problem at once. Hydra's ``BasicSweeper`` then composes each job
 again, from scratch, to check the batch, one after the other before the first job starts
-(about 0.2 s a job on 2 cores: half a minute of ``lasa_all``'s 150), and the launcher
+(about 0.17 s CPU a job: 25 s for ``lasa_all``'s 150, ``benchmarks/bench_sweep_overhead.py``), and the launcher
 composes it once more to run it. This sweeper is the basic one (same parameters, same jobs in
 the same order) minus that second composition, for the jobs ``check_sweep`` has passed; a
 batch it has not seen (the callback left out of the config) is checked as Hydra does.
@@ -20,9 +20,9 @@ from hydra.plugins.sweeper import Sweeper
 class CheckedSweeper(Sweeper):
     """``BasicSweeper`` that trusts :func:`lfdbench.validate.check_sweep` for the jobs it checked.
 
-    A wrapper, not a subclass: Hydra's plugin scan executes its core plugins' modules again,
-    so a class derived from the ``BasicSweeper`` imported here would no longer be one of the
-    class its own methods name.
+    A wrapper, not a subclass: Hydra's plugin scan executes its core plugins' modules again, so
+    a subclass of the ``BasicSweeper`` imported here would fail the ``super(BasicSweeper, self)``
+    in its ``__init__`` (the name then means a new class).
     """
 
     def __init__(self, max_batch_size: Optional[int] = None,
