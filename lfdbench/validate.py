@@ -136,7 +136,8 @@ def sweep_job_overrides(config) -> list[list[str]]:
     return BasicSweeper.split_arguments(parsed, None)[0]
 
 
-def sweep_job_configs(config, exact: bool = False) -> tuple[list[dict], list[str], int]:
+def sweep_job_configs(config, exact: bool = False,
+                      batches: list[list[str]] | None = None) -> tuple[list[dict], list[str], int]:
     """Each job's resolved config (without ``hydra``), the problems found composing them,
     and the number of jobs.
 
@@ -144,6 +145,7 @@ def sweep_job_configs(config, exact: bool = False) -> tuple[list[dict], list[str
     config groups share one composition, and each job's value overrides are applied to a
     copy with Hydra's own function (``exact``: compose every job as Hydra does). A job
     whose overrides fail that way is composed again exactly, for Hydra's own message.
+    ``batches``: the jobs' overrides if already expanded (:func:`sweep_job_overrides`).
     """
     import copy
 
@@ -156,7 +158,7 @@ def sweep_job_configs(config, exact: bool = False) -> tuple[list[dict], list[str
     loader = GlobalHydra.instance().config_loader()
     parser = OverridesParser.create(config_loader=loader)
     jobs, problems = [], []
-    batches = sweep_job_overrides(config)
+    batches = sweep_job_overrides(config) if batches is None else batches
     groups_of: dict[str, bool] = {}
     composed: dict[tuple, object] = {}
 
@@ -248,12 +250,13 @@ def check_sweep(config) -> int:
     Raises :class:`InvalidJobsError` before anything is written.
     """
     _CHECKED_JOBS.clear()
-    jobs, problems, n_jobs = sweep_job_configs(config)
+    batches = sweep_job_overrides(config)
+    jobs, problems, n_jobs = sweep_job_configs(config, batches=batches)
     for cfg in jobs:
         problems += job_problems(cfg)
     if problems:
         raise InvalidJobsError(problems, n_jobs)
-    _CHECKED_JOBS.update(tuple(job) for job in sweep_job_overrides(config))
+    _CHECKED_JOBS.update(tuple(job) for job in batches)
     return n_jobs
 
 

@@ -165,7 +165,6 @@ def main(argv=None):
     calls, unsupported = _calls(tests, set(args.skip), fixtures)
     if unsupported:
         print("not run (fixtures):", ", ".join(unsupported))
-    set_mutant_under_test("")
     for _, call in calls:
         call()  # the tests pass with no mutant active
     fixtures.end_mutant()
