@@ -15,3 +15,4 @@ from lfdbench.methods.polyfield.contraction import path_vertices  # noqa: F401
 from lfdbench.methods.polyfield.paths import PiecewisePolynomialPath  # noqa: F401
 from lfdbench.methods.polyfield.contraction import (any_positive_eigenvalue,  # noqa: F401
                                                     largest_eigenvalues, max_largest_eigenvalue)
+from lfdbench.methods.polyfield.contraction import _below as shown_below  # noqa: F401

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _polyfield_imports import any_positive_eigenvalue, largest_eigenvalues, max_largest_eigenvalue
+from _polyfield_imports import (any_positive_eigenvalue, largest_eigenvalues, max_largest_eigenvalue,
+                               shown_below)
 
 
 def _batch(n, N, seed, shift):
@@ -29,3 +30,22 @@ def test_any_positive_eigenvalue_finds_one_barely_positive_matrix_among_many(n):
         k = 1234
         T[k] -= (largest_eigenvalues(T[k:k + 1])[0] - eps) * np.eye(n)
         assert any_positive_eigenvalue(T) is bool(largest_eigenvalues(T).max() > 0)
+
+
+@pytest.mark.parametrize("n", [3, 4, 7])
+@pytest.mark.parametrize("c", [0.0, -0.5, 2.0])
+def test_shown_below_only_when_every_eigenvalue_is_below_and_for_every_clear_case(n, c):
+    """The elimination's "yes" means lambda_max < c (c I - S positive definite); it says yes
+    to every matrix whose lambda_max is below c by more than its 1e-9 margin, no to every
+    matrix at or above c, and leaves the batch untouched."""
+    S = _batch(n, 3000, n, shift=0.0)
+    S += (c - np.median(largest_eigenvalues(S))) * np.eye(n)  # about half of them below c
+    top = largest_eigenvalues(S)
+    before = S.copy()
+    ok = shown_below(S, c)
+    assert ok.shape == (len(S),) and ok.dtype == bool
+    assert np.array_equal(S, before)
+    assert not ok[top >= c].any()
+    assert ok[top < c - 1e-6].all()
+    assert 0.3 < ok.mean() < 0.7
+    assert shown_below(S[:0], c).shape == (0,)

@@ -92,15 +92,18 @@ def _below(S: np.ndarray, c: float) -> np.ndarray:
     all exceed a margin (1e-9 of the largest entry) far above its rounding; a
     False only means "not shown", never "no".
     """
-    A = c * np.eye(S.shape[-1]) - S
+    n = S.shape[-1]
+    # entry-major, (n, n, N): each update runs over one long contiguous row of the batch
+    # instead of N short strided blocks (about 2x faster for 7x7; the same operations, so
+    # the same bits)
+    A = np.ascontiguousarray((c * np.eye(n) - S).transpose(1, 2, 0))
     margin = 1e-9 * (float(np.abs(A).max(initial=0.0)) + abs(c))
-    ok = np.ones(len(A), dtype=bool)
-    for k in range(A.shape[-1]):
-        pivot = A[:, k, k]
+    ok = np.ones(len(S), dtype=bool)
+    for k in range(n):
+        pivot = A[k, k]
         ok &= pivot > margin
         pivot = np.where(ok, pivot, 1.0)
-        A[:, k + 1:, k + 1:] -= (A[:, k + 1:, k] / pivot[:, None])[:, :, None] * \
-            A[:, k, k + 1:][:, None, :]
+        A[k + 1:, k + 1:] -= (A[k + 1:, k] / pivot)[:, None, :] * A[k, k + 1:][None, :, :]
     return ok
 
 
