@@ -18,5 +18,5 @@ elif { [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null; } || command -v sl
 else
     echo "no local SLURM (needs root and apt-get): tests/test_slurm.py will skip"
 fi
-python3 -m pytest -q "$@"
+python3 -m pytest -q --durations=15 "$@"  # the 15 slowest tests at the end: where the suite's time goes
 bash scripts/wheel_smoke.sh
