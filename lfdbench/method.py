@@ -65,6 +65,13 @@ class Method(Parametrised, abc.ABC):
     citations : tuple of str
         BibTeX entries to cite when the method is used (its paper first); recorded
         with their keys in every run record and printed by ``lfdbench cite``.
+    preload : tuple of str
+        Modules the plugin imports only inside ``fit`` / ``predict`` (heavy
+        libraries, kept out of every process start: ``lfdbench list`` and the
+        configs need only the class). Resolving the plugin for a job
+        (:func:`lfdbench.registry.get_class`) imports them, so a sweep worker
+        loads them once and every job it forks inherits them; one that is not
+        installed lists the plugin as unavailable, with the reason.
     """
 
     config_group: ClassVar[str] = "method"
@@ -75,6 +82,7 @@ class Method(Parametrised, abc.ABC):
     time_indexed: ClassVar[bool] = False
     reference: ClassVar[str] = ""
     citations: ClassVar[tuple[str, ...]] = ()
+    preload: ClassVar[tuple[str, ...]] = ()
 
     # -- parameters (lfdbench.params.Parametrised) ---------------------------
     @classmethod

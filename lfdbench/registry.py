@@ -15,12 +15,18 @@ with its reason (``lfdbench list``), never fatal to the others. When the
 module it misses is a requirement of one of its distribution's optional extras
 (``Requires-Dist: name; extra == "x"``), it is listed as unavailable with the
 command that installs that extra (:func:`missing_extra_hint`).
+
+A plugin's ``preload`` modules (heavy libraries it imports only when it runs)
+are looked up, not imported, at discovery (a missing one makes the plugin
+unavailable, as a failed import does) and imported by :func:`get_class`, which
+resolves a plugin for a job.
 """
 
 from __future__ import annotations
 
 import difflib
 import importlib
+import importlib.util
 import inspect
 import pkgutil
 import re
@@ -106,7 +112,21 @@ def _load_entry_point(kind: str, name: str, target: str, dist: str | None = None
         raise ContractError(f"{target} is not a lfdbench {base.__name__} subclass")
     if not getattr(cls, "name", ""):
         cls.name = name
+    missing = _missing_preload(cls)
+    if missing is not None:
+        raise ContractError(f"{kind} plugin {name!r} ({target}) cannot be imported: "
+                            f"{_import_failure(missing, dist)}")
     return cls
+
+
+def _missing_preload(cls) -> ModuleNotFoundError | None:
+    """The error importing ``cls.preload`` would raise for a package that is not installed
+    (looked up, not imported: discovery stays cheap), or None."""
+    for module_name in getattr(cls, "preload", ()):
+        top = str(module_name).partition(".")[0]
+        if importlib.util.find_spec(top) is None:
+            return ModuleNotFoundError(f"No module named {top!r}", name=top)
+    return None
 
 
 def _provided_classes(module, base) -> list[type]:
@@ -144,6 +164,12 @@ def _plugins(kind: str) -> dict[str, PluginInfo]:
         except Exception as exc:
             found[mod.name] = PluginInfo(kind, mod.name, module_name, "built-in",
                                          error=_import_failure(exc, _own_distribution()),
+                                         dist=_own_distribution())
+            continue
+        missing = next((m for m in map(_missing_preload, classes) if m is not None), None)
+        if missing is not None:
+            found[mod.name] = PluginInfo(kind, mod.name, module_name, "built-in",
+                                         error=_import_failure(missing, _own_distribution()),
                                          dist=_own_distribution())
             continue
         for cls in classes:
@@ -199,7 +225,26 @@ def plugin_info(kind: str, name: str) -> PluginInfo:
 
 
 def get_class(kind: str, name: str):
-    return plugin_info(kind, name).load()
+    """The class of plugin ``name``, with its ``preload`` modules imported (they are what a
+    job of it needs: imported here, in a sweep worker, they are inherited by its forked jobs).
+
+    Raises
+    ------
+    UnknownPluginError
+        No plugin of that name.
+    ContractError
+        The plugin, or one of its ``preload`` modules, cannot be imported.
+    """
+    info = plugin_info(kind, name)
+    cls = info.load()
+    for module_name in cls.preload:
+        try:
+            importlib.import_module(module_name)
+        except Exception as exc:
+            raise ContractError(f"{kind} plugin {name!r} ({info.target}) cannot be imported: "
+                                f"{_import_failure(exc, info.dist or _own_distribution())}"
+                                ) from exc
+    return cls
 
 
 def make(kind: str, name: str, params: dict | None = None):

@@ -152,6 +152,9 @@ class Task(Parametrised, abc.ABC):
     data_licence : str
         Where the task's data (and models) come from and under which licence, as far
         as it can be determined ("" if not stated).
+    preload : tuple of str
+        Modules imported only when the task runs, imported when it is resolved for
+        a job (as :class:`~lfdbench.Method`'s ``preload``).
     """
 
     config_group: ClassVar[str] = "task"
@@ -162,6 +165,7 @@ class Task(Parametrised, abc.ABC):
     table_note: ClassVar[str] = ""
     citations: ClassVar[tuple[str, ...]] = ()
     data_licence: ClassVar[str] = ""
+    preload: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def metric_names(cls) -> tuple[str, ...]:

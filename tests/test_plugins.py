@@ -5,6 +5,8 @@ import ast
 import csv
 import inspect
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +14,7 @@ from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
 from lfdbench import registry
+from lfdbench.errors import ContractError
 from lfdbench.checks import check_id, check_method, format_checks, iter_checks
 from lfdbench.configs import register_plugin_configs
 
@@ -279,3 +282,65 @@ def test_third_party_method_and_task_sweep_beside_builtins(toy_plugin, toy_task,
     assert "mm" not in md and "GridDTWD" not in md
     variants = (sweep / "variants_toy_spiral.md").read_text()
     assert "## PathError (m)" in variants and "Toy linear" in variants
+
+
+def test_preload_modules_stay_out_of_a_process_start_and_come_with_get_class():
+    """A plugin's ``preload`` (scikit-learn for SEDS, CLF-DM and LPV-DS) is not imported by
+    discovering every plugin (what ``lfdbench list`` and the configs need), and is by
+    ``get_class``, which resolves a plugin for a job (a sweep worker then holds it for its
+    forked jobs)."""
+    code = ("import sys\nfrom lfdbench import registry\n"
+            "registry.loadable('method'); registry.loadable('task')\n"
+            "print('at_start', 'sklearn' in sys.modules)\n"
+            "registry.get_class('method', 'seds')\n"
+            "print('after_get_class', 'sklearn.mixture' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["at_start", "False", "after_get_class", "True"], out.stdout
+    for name in ("seds", "clfdm", "lpvds"):
+        assert "sklearn.mixture" in registry.get_class("method", name).preload
+
+
+def _preloading_distribution(site: Path, preload: str) -> Path:
+    """An installed distribution whose method lists ``preload`` (an extra requires it)."""
+    site.mkdir(parents=True, exist_ok=True)
+    (site / "lfdbench_heavy.py").write_text(
+        "import numpy as np\nfrom lfdbench import Method\n\n"
+        "class Heavy(Method):\n"
+        f"    preload = ({preload!r},)\n"
+        "    def fit(self, demos):\n        self.n_ = len(demos)\n        return self\n"
+        "    def predict(self, X):\n        return -np.asarray(X, float)\n")
+    info = site / "lfdbench_heavy-0.3.dist-info"
+    info.mkdir(exist_ok=True)
+    (info / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: lfdbench-heavy\nVersion: 0.3\nProvides-Extra: big\n"
+        "Requires-Dist: lfdbench-toy-heavy-library>=1; extra == \"big\"\n")
+    (info / "entry_points.txt").write_text("[lfdbench.methods]\nheavy = lfdbench_heavy:Heavy\n")
+    return site
+
+
+def test_a_preload_that_is_not_installed_makes_the_plugin_unavailable(tmp_path, monkeypatch):
+    site = _preloading_distribution(tmp_path / "site", "lfdbench_toy_heavy_library.core")
+    out = run_cli(["list"], cwd=REPO, env={"PYTHONPATH": str(site)})
+    assert out.returncode == 0, out.stderr
+    line = next(l for l in out.stdout.splitlines() if l.split()[1:2] == ["heavy"])
+    assert "unavailable" in line and "pip install 'lfdbench-heavy[big]'" in line, line
+    assert any(l.split()[1:2] == ["cvfp"] for l in out.stdout.splitlines())
+    # installed but broken: discovery (a look-up) passes, get_class (the import) names it
+    (site / "lfdbench_toy_heavy_library").mkdir()
+    (site / "lfdbench_toy_heavy_library" / "__init__.py").write_text("")
+    (site / "lfdbench_toy_heavy_library" / "core.py").write_text(
+        "raise RuntimeError('needs a GPU driver')\n")
+    monkeypatch.syspath_prepend(str(site))
+    registry.clear_caches()
+    try:
+        assert registry.available("method")["heavy"].error is None
+        with pytest.raises(ContractError, match="method plugin 'heavy'.*RuntimeError: needs a "
+                                                "GPU driver"):
+            registry.get_class("method", "heavy")
+    finally:
+        sys.modules.pop("lfdbench_toy_heavy_library", None)
+        sys.modules.pop("lfdbench_toy_heavy_library.core", None)
+        sys.modules.pop("lfdbench_heavy", None)
+        monkeypatch.undo()
+        registry.clear_caches()

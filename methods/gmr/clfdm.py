@@ -43,7 +43,6 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import minimize
 from scipy.special import softmax
-from sklearn.mixture import GaussianMixture
 
 from lfdbench import (Boolean, ConfigError, Demonstration, FitFailed, Interval,
                       InvalidDemonstrationError, Method, Options, resolve_seed, single_threaded,
@@ -108,6 +107,7 @@ class CLFDM(Method):
 
     name = "clfdm"
     display_name = "CLFDM"
+    preload = ("sklearn.mixture",)  # imported when the method runs, not at discovery
     order = 2
     version = "1"
     reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning control Lyapunov function "
@@ -203,6 +203,8 @@ class CLFDM(Method):
                 f"clfdm: {len(X)} samples (after taking every {step}th) are too few for "
                 f"n_components K={k}: a GMM on [x; xdot] needs at least K*(2*n_dims+1) = "
                 f"{needed}; lower K or give more data")
+
+        from sklearn.mixture import GaussianMixture  # in `preload`: kept out of process starts
 
         t0 = time.perf_counter()
         gmm = GaussianMixture(n_components=k, covariance_type="full", reg_covar=self.gmm_reg_covar,

@@ -64,8 +64,6 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import minimize
 from scipy.special import softmax
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
 
 from lfdbench import (Demonstration, FitFailed, Interval, InvalidDemonstrationError, Method,
                       Options, resolve_seed, single_threaded, validate_demos)
@@ -116,6 +114,7 @@ class SEDS(Method):
 
     name = "seds"
     display_name = "SEDS"
+    preload = ("sklearn.mixture",)  # imported when the method runs, not at discovery
     order = 1
     version = "1"
     reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning Stable Nonlinear Dynamical "
@@ -290,6 +289,9 @@ class SEDS(Method):
         (kept for the joint covariance of the MSE model, whose velocity
         block the MSE objective does not see).
         """
+        from sklearn.exceptions import ConvergenceWarning  # in `preload`: kept out of
+        from sklearn.mixture import GaussianMixture  # process starts
+
         K, d = layout.K, layout.d
         gmm = GaussianMixture(n_components=K, covariance_type="full", init_params="kmeans",
                               n_init=1, max_iter=200, reg_covar=1e-6, random_state=resolve_seed(self.seed))

@@ -80,6 +80,7 @@ class LPVDS(Method):
 
     name = "lpvds"
     display_name = "LPV-DS"
+    preload = ("sklearn.mixture",)  # imported when the method runs, not at discovery
     order = 5
     version = "1"
     reference = ("N. Figueroa and A. Billard, 'A Physically-Consistent Bayesian Non-Parametric "

@@ -32,10 +32,12 @@ maximum so that points far from every component get finite weights.
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
+
+if TYPE_CHECKING:
+    from sklearn.mixture import GaussianMixture
 
 
 def fit_bic_mixture(features: np.ndarray, max_components: int, seed: int,
@@ -59,6 +61,11 @@ def fit_bic_mixture(features: np.ndarray, max_components: int, seed: int,
     info : dict
         The BIC of every K tried and the chosen K.
     """
+    # imported here, not at the top: the plugin lists it in `preload` (kept out of every
+    # process start, imported when LPV-DS is resolved for a job)
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.mixture import GaussianMixture
+
     n_samples, n_features = features.shape
     per_component = n_features + n_features * (n_features + 1) // 2 + 1
     k_max = max(1, min(int(max_components), n_samples // per_component))
