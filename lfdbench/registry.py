@@ -124,7 +124,11 @@ def _missing_preload(cls) -> ModuleNotFoundError | None:
     (looked up, not imported: discovery stays cheap), or None."""
     for module_name in getattr(cls, "preload", ()):
         top = str(module_name).partition(".")[0]
-        if importlib.util.find_spec(top) is None:
+        try:
+            found = importlib.util.find_spec(top) is not None
+        except ImportError:  # a finder that refuses the name: as good as absent
+            found = False
+        if not found:
             return ModuleNotFoundError(f"No module named {top!r}", name=top)
     return None
 

@@ -175,16 +175,31 @@ def test_a_plugin_missing_its_optional_extra_is_listed_unavailable_with_the_inst
 
 
 def test_builtin_neural_plugins_without_their_extra_say_how_to_install_it(tmp_path):
-    """With jax unimportable, methods/neural/ is listed as unavailable, the others still load."""
-    fake = tmp_path / "no_jax" / "jax"
-    fake.mkdir(parents=True)
-    (fake / "__init__.py").write_text(
-        "raise ModuleNotFoundError(\"No module named 'jax'\", name='jax')\n")
-    out = run_cli(["list"], cwd=REPO, env={"PYTHONPATH": str(fake.parent)})
+    """With jax not installed, methods/neural/ is listed as unavailable, the others still load;
+    with a jax that is installed but fails to import, running a neural method says the same."""
+    hide = tmp_path / "no_jax"
+    hide.mkdir()
+    (hide / "sitecustomize.py").write_text(  # jax looks uninstalled to this process
+        "import sys\n\nclass _NoJax:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] == 'jax':\n"
+        "            raise ModuleNotFoundError(f'No module named {name!r}', name=name)\n\n"
+        "sys.meta_path.insert(0, _NoJax())\n")
+    out = run_cli(["list"], cwd=REPO, env={"PYTHONPATH": str(hide)})
     assert out.returncode == 0, out.stderr
     line = next(l for l in out.stdout.splitlines() if l.split()[1:2] == ["neural"])
     assert "unavailable" in line and "pip install 'lfdbench[neural]'" in line, line
     assert any(l.split()[1:2] == ["cvfp"] for l in out.stdout.splitlines())
+    broken = tmp_path / "broken_jax" / "jax"
+    broken.mkdir(parents=True)
+    (broken / "__init__.py").write_text(
+        "raise ModuleNotFoundError(\"No module named 'jax'\", name='jax')\n")
+    out = run_cli(["method=nnbc", "task.shape=Angle", "figures=false",
+                   f"output_root={tmp_path / 'out'}"], cwd=REPO,
+                  env={"PYTHONPATH": str(broken.parent)})
+    assert out.returncode != 0
+    assert "pip install 'lfdbench[neural]'" in out.stderr and "Traceback" not in out.stderr, \
+        out.stderr
 
 
 def test_unknown_names_and_bad_types_are_config_errors():

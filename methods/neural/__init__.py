@@ -14,8 +14,9 @@ PyTorch-style dense layers, a full-batch Adam loop compiled as one
   2019): a nominal MLP field projected onto the half-space that decreases a
   learned input-convex Lyapunov function; globally stable by construction.
 
-Without the extra this package fails to import, and ``lfdbench list`` shows it
-as unavailable with the install command.
+Without the extra ``lfdbench list`` shows these methods as unavailable with the
+install command: JAX is their ``preload``, looked up at discovery and imported only
+when one of them runs (:mod:`.common`).
 """
 
 from .nnbc import NNBC

@@ -27,10 +27,17 @@ the folder. A loaded executable is the one the compile wrote, so the numbers
 do not change (``tests/test_neural_methods.py`` checks the parameters bit for bit
 with the cache off, cold and warm). ``LFDBENCH_XLA_CACHE=0`` turns it off. Whether
 the training program came from the cache is recorded in the fit info.
+
+JAX is imported when a method first uses it, not with this module (it is the plugins'
+``preload``): ``jax``, ``jnp`` and ``optax`` here are stand-ins that import the real modules
+on their first attribute access, and that first access also sets up the CPU platform and
+the cache. Discovering the plugins, which every process start does, then costs no JAX import
+(about 1.5-2.5 s); resolving a neural method for a job imports it once per sweep worker.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import time
 from pathlib import Path
@@ -38,18 +45,44 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-import jax
-import jax.numpy as jnp
-import optax
-
-# the CPU is the platform these fits are defined (and pinned for determinism) on; naming it
-# spares every job JAX's probe for a TPU and the log line it prints under Hydra's logging
-jax.config.update("jax_platforms", "cpu")
-
 from lfdbench import (Demonstration, FitFailed, InvalidDemonstrationError, Method, resolve_seed,
                       validate_demos)
 
-DTYPE = jnp.float32
+#: the dtype of every parameter and computation (numpy's float32: what jnp.float32 stands for)
+DTYPE = np.float32
+#: what the neural plugins import only when they run (their ``preload``)
+JAX_MODULES = ("jax", "jax.numpy", "optax")
+
+
+class _OnFirstUse:
+    """A module imported on its first attribute access (see the module docstring)."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def __getattr__(self, attr):
+        _set_up_jax()
+        return getattr(importlib.import_module(self._name), attr)
+
+
+jax, jnp, optax = (_OnFirstUse(name) for name in JAX_MODULES)
+CACHE_FOLDER: Path | None = None
+_JAX_READY: list = []
+
+
+def _set_up_jax():
+    """Once per process, before JAX computes anything: the CPU platform and the cache."""
+    global CACHE_FOLDER
+    if _JAX_READY:
+        return
+    _JAX_READY.append(True)
+    import jax as real_jax
+
+    # the CPU is the platform these fits are defined (and pinned for determinism) on; naming
+    # it spares every job JAX's probe for a TPU and the log line it prints under Hydra's logging
+    real_jax.config.update("jax_platforms", "cpu")
+    CACHE_FOLDER = _enable_compilation_cache(real_jax)
+    real_jax.monitoring.register_event_listener(_count_cache_event)
 
 
 # -- persistent compilation cache ---------------------------------------------------------
@@ -62,27 +95,23 @@ def compilation_cache_folder() -> Path | None:
     return Path(root) / "xla"
 
 
-def _enable_compilation_cache() -> Path | None:
+def _enable_compilation_cache(real_jax) -> Path | None:
     folder = compilation_cache_folder()
     if folder is None:
         return None
-    jax.config.update("jax_compilation_cache_dir", str(folder))
+    real_jax.config.update("jax_compilation_cache_dir", str(folder))
     # JAX keeps only programs that took >= 1 s to compile; the fields compile in less
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    real_jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    real_jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     return folder
 
 
-CACHE_FOLDER = _enable_compilation_cache()
 _CACHE_EVENTS = {"/jax/compilation_cache/cache_hits": 0, "/jax/compilation_cache/cache_misses": 0}
 
 
 def _count_cache_event(event: str, **_):
     if event in _CACHE_EVENTS:
         _CACHE_EVENTS[event] += 1
-
-
-jax.monitoring.register_event_listener(_count_cache_event)
 
 
 def _cache_counts() -> tuple[int, int]:
@@ -153,13 +182,13 @@ def mlp(layers: list[dict], x, activation: Callable):
     return dense(layers[-1], x)
 
 
-ACTIVATIONS = {
-    "relu": jax.nn.relu,
+ACTIVATIONS = {  # looked up when traced, so that this table needs no JAX import
+    "relu": lambda x: jax.nn.relu(x),
     "leaky_relu": lambda x: jax.nn.leaky_relu(x, 0.01),  # torch's default slope
     "leaky_relu_0.1": lambda x: jax.nn.leaky_relu(x, 0.1),
-    "tanh": jnp.tanh,
-    "elu": jax.nn.elu,
-    "softplus": jax.nn.softplus,
+    "tanh": lambda x: jnp.tanh(x),
+    "elu": lambda x: jax.nn.elu(x),
+    "softplus": lambda x: jax.nn.softplus(x),
 }
 
 
@@ -268,6 +297,8 @@ class NeuralFieldMethod(Method):
     shape (n_points, n_dims), in the task's units, built from the
     hyper-parameters), plus ``subsample`` and ``seed`` parameters.
     """
+
+    preload = JAX_MODULES
 
     def fit(self, demos: Sequence[Demonstration]) -> "NeuralFieldMethod":
         """Train on the demonstrations (goal at the origin of their frame).

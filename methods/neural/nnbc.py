@@ -19,13 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 
-import jax
-import jax.numpy as jnp
-import optax
-
 from lfdbench import Interval, Options, Sequence
 
-from .common import ACTIVATIONS, DTYPE, NeuralFieldMethod, adam, init_mlp, mlp, train_full_batch
+from .common import (ACTIVATIONS, DTYPE, NeuralFieldMethod, adam, init_mlp, jax, jnp, mlp, optax,
+                     train_full_batch)
 
 CITATION = """@article{abyaneh2024globally,
   author  = {Abyaneh, Amin and Guzm{\\'a}n, Mariana Sosa and Lin, Hsiu-Chin},

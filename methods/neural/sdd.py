@@ -45,12 +45,10 @@ from __future__ import annotations
 
 import numpy as np
 
-import jax
-import jax.numpy as jnp
-
 from lfdbench import Interval
 
-from .common import DTYPE, NeuralFieldMethod, adam, init_linear, init_mlp, mlp, train_full_batch
+from .common import (DTYPE, NeuralFieldMethod, adam, init_linear, init_mlp, jax, jnp, mlp,
+                     train_full_batch)
 
 
 def rehu(x, d: float):

@@ -60,12 +60,9 @@ from __future__ import annotations
 
 import numpy as np
 
-import jax
-import jax.numpy as jnp
-
 from lfdbench import Interval, InvalidDemonstrationError, Options
 
-from .common import (ACTIVATIONS, DTYPE, NeuralFieldMethod, adam, init_mlp, mlp,
+from .common import (ACTIVATIONS, DTYPE, NeuralFieldMethod, adam, init_mlp, jax, jnp, mlp,
                      train_full_batch)
 
 POTENTIALS = ("norm", "smooth_norm", "quadratic")
