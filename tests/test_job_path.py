@@ -34,7 +34,7 @@ import pytest
 from lfdbench import Demonstration, EvalResult, FitFailed, Method, MetricSpec, Options, Task
 from lfdbench import registry, runner
 from lfdbench.errors import ConfigError, ContractError, LfdBenchError, OutputError
-from lfdbench.integrate import IntegratorSettings
+from lfdbench.integrate import ENGINE_COUNTS, IntegratorSettings
 from lfdbench.records import RECORD_FORMAT, RUN_SCHEMA, environment_info, read_run_record
 
 BIB_METHOD = "@article{fake2020method, title={A fake method}, author={Doe, J.}, year={2020}}"
@@ -197,7 +197,7 @@ class FakeTask(Task):
                          "outcome": Options(["ok", "skip", "skip_silent", "badarrays",
                                              "nomodelsave", "figure_raises",
                                              "figure_outputerror", "figure_enospc",
-                                             "wrongmetric", "noarrays", "ghostfigure"])}
+                                             "wrongmetric", "noarrays", "ghostfigure", "engines", "load_fitfailed"])}
 
     def __init__(self, sets=1, outcome="ok"):
         self.sets, self.outcome = sets, outcome
@@ -212,6 +212,8 @@ class FakeTask(Task):
 
     def load(self):
         SEEN["loaded"] = True
+        if self.outcome == "load_fitfailed":
+            raise FitFailed("no_data", "the data would not load", {"tried": 2})
         self.demos_ = [_demo(300, 0.3, "d1"), _demo(50, 2.0, "d2")]
         return self
 
@@ -234,10 +236,16 @@ class FakeTask(Task):
         metrics = {"First": 1.5, "Second": 2.5, "Extra": 7}
         if self.outcome == "wrongmetric":
             metrics["First"] = {"not": "a number"}
-        return EvalResult(metrics=metrics, arrays=arrays, details={"per_demo": [1, 2]},
-                          notes={"First": "a note"})
+        if self.outcome == "engines":  # as the integrator counts the engines of its rollouts
+            ENGINE_COUNTS["fake_engine"] += 3
+            ENGINE_COUNTS["other_engine"] += 1
+        result = EvalResult(metrics=metrics, arrays=arrays, details={"per_demo": [1, 2]},
+                            notes={"First": "a note"})
+        SEEN["result"] = result
+        return result
 
     def write_figures(self, models, result, folder):
+        SEEN["figure_args"] = (models, result, folder)
         if self.outcome == "figure_raises":
             raise RuntimeError("task figure failed")
         if self.outcome == "figure_outputerror":
@@ -1151,3 +1159,201 @@ def test_import_before_fork_warms_up_the_figures_only_when_drawn(fakes, monkeypa
     runner._import_before_fork(spec, {})
     assert runner._drawn == [True]
     runner._import_before_fork(runner.JobSpec.from_config(cfg(method="nope", task="nope")), {})
+
+
+# -- written for the survivors of the triage (tests/MUTATIONS.md) -------------------------------
+@pytest.mark.parametrize("kind", ["method", "task"])
+def test_a_plugin_node_without_a_name_fails_the_job_with_the_message_naming_it(fakes, job_dir,
+                                                                              kind):
+    c = cfg()
+    del c[kind]["name"]
+    rec = run(c, job_dir)
+    assert rec["failure_kind"] == "invalid_config" and rec["exit_code"] == 2
+    assert rec["error"] == f"{kind} config has no 'name' (choose one with {kind}=NAME)"
+
+
+def test_the_job_builds_its_task_once(fakes, job_dir, monkeypatch):
+    """The description for the report comes from the task the job built (``_describe_plugins``
+    takes it), not from a second one built from the config."""
+    built = []
+    real_init = FakeTask.__init__
+
+    def counting_init(self, sets=1, outcome="ok"):
+        built.append(sets)
+        real_init(self, sets, outcome)
+
+    monkeypatch.setattr(FakeTask, "__init__", counting_init)
+    spec = runner.JobSpec.from_config(cfg(figures=False))
+    built.clear()
+    job_dir.mkdir(parents=True)
+    rec = runner.execute_job(spec, job_dir)
+    assert rec["status"] == "ok" and built == [1]
+
+
+def test_the_record_counts_the_engines_of_the_evaluation_only(fakes, job_dir, monkeypatch):
+    monkeypatch.setitem(ENGINE_COUNTS, "fake_engine", 2)  # rollouts before this job
+    monkeypatch.setitem(ENGINE_COUNTS, "earlier_engine", 4)
+    rec = run(cfg(outcome="engines", figures=False), job_dir)
+    assert rec["integrator"]["engines"] == {"fake_engine": 3, "other_engine": 1}
+    del ENGINE_COUNTS["other_engine"]
+
+
+def test_figures_and_rollouts_are_written_where_the_config_leaves_the_keys_out(fakes, job_dir):
+    c = cfg()
+    del c["figures"], c["save_rollouts"]
+    rec = run(c, job_dir)
+    assert sorted(rec["artefacts"]) == ["field.txt", "model.pkl", "rollouts.npz", "task.txt"]
+    models, result, folder = fakes["figure_args"]
+    assert result is fakes["result"] and folder == job_dir and list(models) == ["main"]
+    assert isinstance(models["main"], FakeMethod) and models["main"].is_fitted()
+
+
+class _FakeRK45:
+    """Stands in for lfdbench._rk45 (numba): counts warm-ups."""
+
+    NUMBA_VERSION = "0.0-fake"
+
+    def __init__(self):
+        self.warmed = 0
+
+    def warm_up(self):
+        self.warmed += 1
+        return 0.25
+
+    def warm_up_seconds(self):
+        return 0.25
+
+    def cache_folder(self):
+        return Path("/fake/numba/cache")
+
+
+class FakePolynomial(FakeMethod):
+    """A method whose fitted field is a polynomial (``Method.polynomial`` callable)."""
+
+    name = "fake_poly"
+
+    def polynomial(self):
+        raise AssertionError("the fake evaluation integrates nothing")
+
+
+@pytest.fixture
+def fake_rk45(monkeypatch):
+    import lfdbench
+    from lfdbench import integrate
+
+    fake = _FakeRK45()
+    monkeypatch.setitem(sys.modules, "lfdbench._rk45", fake)
+    monkeypatch.setattr(lfdbench, "_rk45", fake, raising=False)
+    monkeypatch.setattr(integrate, "_ENGINE_OVERRIDE", [])
+    monkeypatch.setenv("LFDBENCH_COMPILED_RK45", "1")
+    monkeypatch.setitem(FAKES, "method", FAKES["method"] + (FakePolynomial,))
+    return fake
+
+
+def test_a_polynomial_model_loads_the_compiled_engine_before_the_evaluation(fakes, fake_rk45,
+                                                                          job_dir):
+    rec = run(cfg(method="fake_poly", figures=False), job_dir)
+    assert rec["status"] == "ok" and fake_rk45.warmed == 1
+    compiled = rec["integrator"]["compiled"]
+    assert sorted(compiled) == ["cache", "kernel", "load_s", "numba"]
+    assert compiled["kernel"].startswith("lfdbench._rk45 ") and "RK45" in compiled["kernel"]
+    assert compiled["numba"] == "0.0-fake" and compiled["cache"] == "/fake/numba/cache"
+    assert compiled["load_s"] == 0.25
+
+
+def test_prepare_engines_only_for_a_polynomial_field_on_the_compiled_engine(fake_rk45,
+                                                                          monkeypatch):
+    poly, plain = FakePolynomial(), FakeMethod()
+    for models in ({}, {"a": plain}, {"a": plain, "b": SimpleNamespace(polynomial=None)}):
+        rec = {"integrator": {}}
+        runner._prepare_engines(models, rec)
+        assert rec == {"integrator": {}} and fake_rk45.warmed == 0
+    rec = {"integrator": {"rtol": 1}}
+    runner._prepare_engines({"a": plain, "b": poly}, rec)  # any model that is polynomial
+    assert fake_rk45.warmed == 1 and rec["integrator"]["rtol"] == 1
+    assert rec["integrator"]["compiled"]["load_s"] == 0.25
+    monkeypatch.setenv("LFDBENCH_COMPILED_RK45", "0")
+    rec = {"integrator": {}}
+    runner._prepare_engines({"b": poly}, rec)
+    assert rec == {"integrator": {}} and fake_rk45.warmed == 1
+
+
+def test_import_before_fork_loads_the_compiled_engine_for_a_polynomial_method(fakes, fake_rk45,
+                                                                            monkeypatch):
+    monkeypatch.setattr(runner, "_drawn", [True])
+    runner._import_before_fork(runner.JobSpec.from_config(cfg()), {})
+    assert fake_rk45.warmed == 0
+    runner._import_before_fork(runner.JobSpec.from_config(cfg(method="fake_poly")), {})
+    assert fake_rk45.warmed == 1
+    monkeypatch.setenv("LFDBENCH_COMPILED_RK45", "0")
+    runner._import_before_fork(runner.JobSpec.from_config(cfg(method="fake_poly")), {})
+    assert fake_rk45.warmed == 1
+
+
+@pytest.mark.parametrize("kind", ["timeout", "cancelled"])
+def test_a_job_slurm_stops_is_recorded_with_slurms_reason(fakes, job_dir, monkeypatch, kind):
+    from contextlib import contextmanager
+
+    from lfdbench import slurm
+
+    @contextmanager
+    def stopped_at_once():
+        raise slurm.Stopped(kind, f"stopped by SLURM ({kind})", signal.SIGTERM)
+        yield
+
+    handed = []
+    monkeypatch.setattr(slurm, "stop_signals", stopped_at_once)
+    monkeypatch.setattr(slurm, "hand_back", handed.append)
+    rec = run(cfg(timeout_s=30), job_dir)
+    assert (rec["status"], rec["failure_kind"], rec["error"]) == \
+        ("failed", kind, f"stopped by SLURM ({kind})")
+    assert rec["exit_code"] == 1 and handed == [] and 0 <= rec["timings"]["total_s"] < 5
+    assert rec["task"]["display_name"] == "Fake task"
+
+
+def test_a_preempted_job_is_handed_back_to_submitit(fakes, job_dir, monkeypatch):
+    from contextlib import contextmanager
+
+    from lfdbench import slurm
+
+    stop = slurm.Stopped("preempted", "job was preempted by SLURM (SIGUSR2)", signal.SIGUSR2)
+
+    @contextmanager
+    def preempted():
+        raise stop
+        yield
+
+    class Requeued(BaseException):
+        pass
+
+    def hand_back(s):
+        assert s is stop
+        raise Requeued
+
+    monkeypatch.setattr(slurm, "stop_signals", preempted)
+    monkeypatch.setattr(slurm, "hand_back", hand_back)
+    with pytest.raises(Requeued):
+        runner.run_job(cfg(timeout_s=30), job_dir)
+    assert not (job_dir / "run.json").exists()
+
+
+def test_a_stop_after_the_job_wrote_its_record_keeps_the_record(fakes, job_dir, monkeypatch):
+    from contextlib import contextmanager
+
+    from lfdbench import slurm
+
+    @contextmanager
+    def stopped_at_the_end():
+        yield
+        raise slurm.Stopped("cancelled", "too late", signal.SIGTERM)
+
+    monkeypatch.setattr(slurm, "stop_signals", stopped_at_the_end)
+    rec = run(cfg(timeout_s=30, figures=False), job_dir)
+    assert rec["status"] == "ok" and rec["method"]["fit_info"]["main"]["pid"] != os.getpid()
+
+
+def test_a_fit_failure_before_any_fit_records_its_diagnostics(fakes, job_dir):
+    rec = run(cfg(outcome="load_fitfailed"), job_dir)
+    assert (rec["failure_kind"], rec["error"], rec["exit_code"]) == \
+        ("fit_failed:no_data", "the data would not load", 5)
+    assert rec["method"]["fit_info"] == {"failure": {"tried": 2}}
