@@ -56,7 +56,7 @@ class FakeMethod(Method):
     param_constraints = {"mode": Options([
         "ok", "raise", "fitfailed", "nanfield", "complex", "int", "shape", "exit", "exit3",
         "interrupt", "oserror", "enospc", "outputerror", "memory", "configerror", "contract",
-        "hang", "crash", "os_exit", "os_exit6", "spawn", "badinfo", "badmetric", "badfigure",
+        "hang", "crash", "os_exit", "os_exit6", "spawn", "mp_child", "late_write", "os_exit0", "badinfo", "badmetric", "badfigure",
         "figure_enospc"])}
 
     def __init__(self, mode="ok", rate=1.0, seed=None):
@@ -92,11 +92,17 @@ class FakeMethod(Method):
         if mode == "contract":
             raise ContractError("a deliberately broken contract")
         if mode == "hang":
-            time.sleep(30)
+            time.sleep(8)
         if mode == "crash":
             os.kill(os.getpid(), signal.SIGKILL)
         if mode == "os_exit":
             os._exit(3)
+        if mode == "os_exit0":
+            os._exit(0)
+        if mode == "late_write":  # past the time limit, then a file no stopped job could write
+            time.sleep(2.5)
+            Path(os.environ["FAKE_LATE_FILE"]).write_text("still running")
+            time.sleep(8)
         if mode == "os_exit6":
             os._exit(OutputError.exit_code)
         if mode == "spawn":
@@ -105,7 +111,14 @@ class FakeMethod(Method):
             child = subprocess.Popen(["sleep", "300"])
             Path(os.environ["FAKE_SPAWN_PIDFILE"]).write_text(str(child.pid))
             if self.rate == 2.0:
-                time.sleep(30)  # until the time limit
+                time.sleep(8)  # past the time limit
+        if mode == "mp_child":  # a plugin may use multiprocessing itself
+            import multiprocessing
+
+            p = multiprocessing.get_context("fork").Process(target=os._exit, args=(0,))
+            p.start()
+            p.join(10)
+            self.fit_info_["mp_child_exit"] = p.exitcode
         self.rate_ = float(self.rate)
         if mode == "badinfo":
             self.fit_info_["certificate"] = {"verified": True}
@@ -308,6 +321,15 @@ def fakes(monkeypatch):
 
 
 @pytest.fixture
+def python_sigint():
+    """SIGINT handled by Python's own handler, as in a process started from a terminal (a
+    background process of a shell may have it ignored)."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+@pytest.fixture
 def job_dir():
     with tempfile.TemporaryDirectory() as d:
         yield Path(d) / "job"
@@ -383,7 +405,7 @@ def test_an_ok_record_holds_what_the_readme_lists(fakes, job_dir):
     assert rec["metrics"]["Second"] == 2.5 and rec["metrics"]["First"] == 1.5
     assert rec["metrics"]["Absent"] is None and rec["metrics"]["Extra"] == 7
     fit_s = rec["timings"]["fit_s"]
-    assert list(fit_s) == ["main"] and 0 <= fit_s["main"] < 5
+    assert list(fit_s) == ["main"] and 0 <= fit_s["main"] < 3600  # a duration, not a clock reading
     assert rec["metrics"]["TrainingTime"] == pytest.approx(fit_s["main"], abs=0, rel=1e-12)
     assert rec["metric_notes"] == {"First": "a note"} and rec["details"] == {"per_demo": [1, 2]}
     assert 0 <= rec["timings"]["evaluate_s"] <= rec["timings"]["total_s"] <= t1 - t0 + 1e-3
@@ -499,7 +521,7 @@ def test_a_skipped_job_is_recorded_with_its_reason(fakes, job_dir, monkeypatch, 
     assert rec["error"] == (reason or "skipped") and rec["exit_code"] == 0
     assert stages == ["loading task"] and "fit" not in fakes
     assert rec["artefacts"] == {} and rec["task"]["version"] == 3
-    assert 0 <= rec["timings"]["total_s"] < 5
+    assert 0 <= rec["timings"]["total_s"] < 3600
 
 
 # -- failures: kind, message, exit code --------------------------------------------------------
@@ -551,7 +573,7 @@ def test_a_fit_failure_without_fit_info_still_records_the_failure_info(fakes, jo
         "failure": {"solver": "none", "n": 3}}
 
 
-def test_a_real_ctrl_c_stops_the_run(fakes, job_dir, monkeypatch):
+def test_a_real_ctrl_c_stops_the_run(fakes, job_dir, monkeypatch, python_sigint):
     """A KeyboardInterrupt that came from SIGINT is re-raised, not recorded."""
     def fit(self, demos):
         os.kill(os.getpid(), signal.SIGINT)
@@ -566,7 +588,8 @@ def test_a_real_ctrl_c_stops_the_run(fakes, job_dir, monkeypatch):
 
 
 def test_the_job_installs_its_sigint_handler_only_over_the_default_one(fakes, job_dir,
-                                                                       monkeypatch):
+                                                                       monkeypatch,
+                                                                       python_sigint):
     seen = []
 
     def fit(self, demos):
@@ -896,7 +919,7 @@ def test_finish_writes_run_json_last_with_its_artefacts(job_dir):
     assert out["artefacts"] == {
         "a.bin": {"size": 3, "sha256": hashlib.sha256(b"abc").hexdigest()},
         "sub/b.txt": {"size": 5, "sha256": hashlib.sha256(b"hello").hexdigest()}}
-    assert 2.0 <= out["timings"]["total_s"] < 10
+    assert 2.0 <= out["timings"]["total_s"] < 3600
     assert out["exit_code"] == 0 and out["complete"] is True
     _iso_between(out["finished"], time.time() - 5, time.time())
     assert not [p for p in job_dir.iterdir() if p.name.endswith(".tmp")]
@@ -959,7 +982,7 @@ def test_write_failure_labels_and_times_the_record(fakes, job_dir):
     assert rec == read_run_record(job_dir / "run.json")
     assert (rec["status"], rec["failure_kind"], rec["error"], rec["exit_code"]) == \
         ("failed", "timeout", "too slow", 1)
-    assert 3.0 <= rec["timings"]["total_s"] < 10
+    assert 3.0 <= rec["timings"]["total_s"] < 3600
     assert rec["method"]["display_name"] == "Fake decay" and rec["task"]["display_name"] == \
         "Fake task"
     assert rec["job_id"] == spec.id and rec["artefacts"] == {}
@@ -1070,12 +1093,10 @@ def test_a_job_with_a_time_limit_runs_in_its_own_process_group(fakes, job_dir):
 
 
 def test_a_job_past_its_time_limit_is_stopped_and_recorded(fakes, job_dir):
-    t0 = time.time()
     rec = run(cfg("hang", timeout_s=0.5), job_dir)
-    assert time.time() - t0 < 10
     assert (rec["status"], rec["failure_kind"], rec["exit_code"]) == ("failed", "timeout", 1)
     assert rec["error"] == "job exceeded its time limit of 0.5 s and was stopped"
-    assert 0.5 <= rec["timings"]["total_s"] < 10
+    assert 0.5 <= rec["timings"]["total_s"] < 3600
     assert rec["method"]["display_name"] == "Fake decay" and rec["task"]["id"] == "fake_task/s1-v3"
 
 
@@ -1113,13 +1134,14 @@ def test_what_a_job_started_goes_with_it(fakes, job_dir, monkeypatch, rate, stat
 @pytest.mark.parametrize("mode,error", [
     ("crash", "worker process died with signal 9"),
     ("os_exit", "worker process exited with code 3 without a record"),
+    ("os_exit0", "worker process exited with code 0 without a record"),
     ("os_exit6", "worker process exited with code 6 without a record")])
 def test_a_job_process_that_ends_without_a_record_is_recorded_as_crashed(fakes, job_dir, mode,
                                                                          error):
     rec = run(cfg(mode, timeout_s=30), job_dir)
     assert (rec["status"], rec["failure_kind"], rec["error"], rec["exit_code"]) == \
         ("failed", "crashed", error, 1)
-    assert rec["task"]["display_name"] == "Fake task" and rec["timings"]["total_s"] < 30
+    assert rec["task"]["display_name"] == "Fake task" and rec["timings"]["total_s"] < 3600
 
 
 @pytest.mark.parametrize("mode", ["outputerror", "enospc"])
@@ -1307,7 +1329,7 @@ def test_a_job_slurm_stops_is_recorded_with_slurms_reason(fakes, job_dir, monkey
     rec = run(cfg(timeout_s=30), job_dir)
     assert (rec["status"], rec["failure_kind"], rec["error"]) == \
         ("failed", kind, f"stopped by SLURM ({kind})")
-    assert rec["exit_code"] == 1 and handed == [] and 0 <= rec["timings"]["total_s"] < 5
+    assert rec["exit_code"] == 1 and handed == [] and 0 <= rec["timings"]["total_s"] < 3600
     assert rec["task"]["display_name"] == "Fake task"
 
 
@@ -1357,3 +1379,42 @@ def test_a_fit_failure_before_any_fit_records_its_diagnostics(fakes, job_dir):
     assert (rec["failure_kind"], rec["error"], rec["exit_code"]) == \
         ("fit_failed:no_data", "the data would not load", 5)
     assert rec["method"]["fit_info"] == {"failure": {"tried": 2}}
+
+
+def test_a_job_process_may_start_processes_of_its_own(fakes, job_dir):
+    rec = run(cfg("mp_child", timeout_s=30, figures=False), job_dir)
+    assert rec["status"] == "ok", rec["error"]
+    assert rec["method"]["fit_info"]["main"]["mp_child_exit"] == 0
+
+
+@pytest.mark.parametrize("figures", [True, False])
+def test_a_forked_job_draws_the_warm_up_figure_in_the_parent_first(fakes, job_dir, monkeypatch,
+                                                                   figures):
+    """So that every forked job inherits the fonts and text caches (``_import_before_fork``)."""
+    monkeypatch.setattr(runner, "_drawn", [])
+    c = cfg(timeout_s=30, figures=figures, save_rollouts=False)
+    rec = run(c, job_dir)
+    assert rec["status"] == "ok" and runner._drawn == ([True] if figures else [])
+    monkeypatch.setattr(runner, "_drawn", [])
+    del c["figures"]
+    run(c, Path(str(job_dir) + "2"))
+    assert runner._drawn == [True]  # figures default to on
+
+
+def test_a_job_past_its_time_limit_is_killed_at_once(fakes, job_dir, monkeypatch):
+    """The job would write a file 2.5 s after it started: killed at its 0.5 s limit, it never
+    does (a job left to run on while the parent waits for it would)."""
+    late = Path(tempfile.mkdtemp()) / "late"
+    monkeypatch.setenv("FAKE_LATE_FILE", str(late))
+    rec = run(cfg("late_write", timeout_s=0.5), job_dir)
+    assert rec["failure_kind"] == "timeout"
+    time.sleep(3.0)
+    assert not late.exists()
+
+
+def test_a_schema_failure_drops_the_certificate_too(fakes, job_dir):
+    """A record turned into a ContractError failure shows none of the run's results: no
+    metrics, details, figures, nor the fit's certificate verdict."""
+    rec = run(cfg("badinfo", outcome="wrongmetric"), job_dir)
+    assert rec["failure_kind"] == "ContractError" and rec["certificate"] is None
+    assert rec["figures"] is None and rec["metrics"] == {}
