@@ -57,7 +57,7 @@ class FakeMethod(Method):
         "ok", "raise", "fitfailed", "nanfield", "complex", "int", "shape", "exit", "exit3",
         "interrupt", "oserror", "enospc", "outputerror", "memory", "configerror", "contract",
         "hang", "crash", "os_exit", "os_exit6", "spawn", "mp_child", "late_write", "os_exit0", "badinfo", "badmetric", "badfigure",
-        "figure_enospc"])}
+        "figure_enospc", "figure_enospc_nofile"])}
 
     def __init__(self, mode="ok", rate=1.0, seed=None):
         self.mode, self.rate, self.seed = mode, rate, seed
@@ -148,6 +148,8 @@ class FakeMethod(Method):
             raise ValueError("no field plot today")
         if self.mode == "figure_enospc":
             raise OSError(errno.ENOSPC, "No space left on device", str(Path(folder) / "f.txt"))
+        if self.mode == "figure_enospc_nofile":
+            raise OSError(errno.ENOSPC, "No space left on device")
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / "field.txt"
@@ -184,9 +186,9 @@ class FakeUnloadable(FakeMethod):
 
 
 def _demo(n, angle, name):
-    t = np.linspace(0.0, 3.0, n)
+    t = np.linspace(0.5, 3.5, n)  # a clock that does not start at 0
     x0 = np.array([np.cos(angle), np.sin(angle)])
-    x = np.exp(-t)[:, None] * x0
+    x = np.exp(-(t - 0.5))[:, None] * x0
     return Demonstration(t=t, x=x, xdot=-x, name=name)
 
 
@@ -210,7 +212,7 @@ class FakeTask(Task):
                          "outcome": Options(["ok", "skip", "skip_silent", "badarrays",
                                              "nomodelsave", "figure_raises",
                                              "figure_outputerror", "figure_enospc",
-                                             "wrongmetric", "noarrays", "ghostfigure", "engines", "load_fitfailed"])}
+                                             "wrongmetric", "noarrays", "ghostfigure", "engines", "load_fitfailed", "tuplefigure"])}
 
     def __init__(self, sets=1, outcome="ok"):
         self.sets, self.outcome = sets, outcome
@@ -270,6 +272,8 @@ class FakeTask(Task):
         paths = [path]
         if self.outcome == "ghostfigure":
             paths.append(Path(folder) / "never_written.png")
+        if self.outcome == "tuplefigure":
+            return tuple(paths)
         return paths
 
 
@@ -1418,3 +1422,81 @@ def test_a_schema_failure_drops_the_certificate_too(fakes, job_dir):
     rec = run(cfg("badinfo", outcome="wrongmetric"), job_dir)
     assert rec["failure_kind"] == "ContractError" and rec["certificate"] is None
     assert rec["figures"] is None and rec["metrics"] == {}
+
+
+def test_a_finished_job_is_reused_without_running_it_again(fakes, job_dir):
+    first = run(cfg(figures=False), job_dir)
+    again = runner.run_job(cfg(figures=False), job_dir)
+    assert again["_reused"] is True and again["finished"] == first["finished"]
+    assert fakes["fit"] == [2]
+
+
+def test_a_run_that_waited_for_the_lock_keeps_the_other_runs_failure(fakes, job_dir, monkeypatch):
+    """retry_failed does not redo a failure that the run it waited for has just recorded."""
+    from contextlib import contextmanager
+
+    failed = run(cfg("raise", figures=False), job_dir)
+    assert failed["status"] == "failed"
+
+    @contextmanager
+    def waited_lock(folder, on_wait=None):
+        yield True
+
+    monkeypatch.setattr(runner, "job_lock", waited_lock)
+    again = runner.run_job(cfg("raise", figures=False, retry_failed=True), job_dir)
+    assert again["_reused"] is True and again["finished"] == failed["finished"]
+    assert fakes["fit"] == [2]
+
+
+def test_a_corrupt_record_is_removed_before_the_job_runs(fakes, job_dir):
+    """A job that then writes no record (its outputs failed) leaves no old record behind."""
+    job_dir.mkdir(parents=True)
+    (job_dir / "run.json").write_text("{ corrupt")
+    with pytest.raises(OutputError):
+        runner.run_job(cfg("outputerror"), job_dir)
+    assert not (job_dir / "run.json").exists()
+
+
+def test_a_record_that_cannot_be_removed_is_an_output_error(fakes, job_dir):
+    (job_dir / "run.json").mkdir(parents=True)  # a folder in the record's place
+    (job_dir / "run.json" / "x").write_text("x")
+    with pytest.raises(OutputError) as err:
+        runner.run_job(cfg(), job_dir)
+    assert str(err.value).startswith(f"cannot write {job_dir / 'run.json'}: ")
+    assert "fit" not in fakes
+
+
+def test_a_job_run_outside_the_main_thread_runs_without_a_sigint_handler(fakes, job_dir,
+                                                                         python_sigint):
+    import threading
+
+    out = {}
+    job_dir.mkdir(parents=True)
+    thread = threading.Thread(target=lambda: out.update(rec=runner.execute_job(
+        cfg(figures=False), job_dir)))
+    thread.start()
+    thread.join(60)
+    assert out["rec"]["status"] == "ok"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_task_may_return_its_figure_paths_as_a_tuple(fakes, job_dir):
+    rec = run(cfg(outcome="tuplefigure"), job_dir)
+    assert rec["figures"] == ["task.txt", "field.txt"] and "figures_error" not in rec
+
+
+def test_a_full_disk_while_drawing_a_models_figure_names_its_folder(fakes, job_dir):
+    with pytest.raises(OutputError) as err:
+        runner.run_job(cfg("figure_enospc_nofile", sets=2), job_dir)
+    assert str(err.value) == f"cannot write {job_dir / 'figures-set1'}: the disk is full"
+
+
+def test_the_waiting_message_is_out_before_the_run_blocks_on_the_lock(fakes, monkeypatch):
+    """Flushed at once even where stderr is block-buffered (a launcher's log file)."""
+    raw = io.BytesIO()
+    stream = io.TextIOWrapper(raw, encoding="utf-8", line_buffering=False)
+    monkeypatch.setattr(sys, "stderr", stream)
+    spec = runner.JobSpec.from_config(cfg())
+    runner._say_waiting(spec, 5)
+    assert raw.getvalue().decode() == (f"lfdbench: job {spec.id} is being run by another "
+                                       "lfdbench process (pid 5); waiting for it to finish\n")
