@@ -1500,3 +1500,71 @@ def test_the_waiting_message_is_out_before_the_run_blocks_on_the_lock(fakes, mon
     runner._say_waiting(spec, 5)
     assert raw.getvalue().decode() == (f"lfdbench: job {spec.id} is being run by another "
                                        "lfdbench process (pid 5); waiting for it to finish\n")
+
+
+def test_a_forked_job_reports_its_stages(fakes, job_dir):
+    """``on_stage`` reaches the job process as it is (lfdbench.progress reports through a file)."""
+    log = Path(tempfile.mkdtemp()) / "stages"
+
+    def on_stage(stage):
+        with open(log, "a") as fh:
+            fh.write(f"{os.getpid()} {stage}\n")
+
+    rec = run(cfg(timeout_s=30, figures=False), job_dir, on_stage=on_stage)
+    lines = log.read_text().splitlines()
+    assert [line.split(" ", 1)[1] for line in lines] == ["loading task", "fitting main",
+                                                        "evaluating"]
+    assert {line.split(" ", 1)[0] for line in lines} == \
+        {str(rec["method"]["fit_info"]["main"]["pid"])}
+
+
+def test_a_job_process_whose_parent_is_already_gone_ends_at_once():
+    """_die_with_parent in a process whose parent is not the one named (it died before prctl
+    took effect): the process exits with code 1 instead of running the job."""
+    pid = os.fork()
+    if pid == 0:  # the child, naming a pid that is not its parent
+        try:
+            runner._die_with_parent(os.getppid() + 10**6)
+            os._exit(0)
+        finally:
+            os._exit(2)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 1
+    pid = os.fork()
+    if pid == 0:  # its real parent: it goes on
+        try:
+            runner._die_with_parent(os.getppid())
+            os._exit(0)
+        finally:
+            os._exit(2)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+
+
+def test_import_before_fork_imports_the_jobs_plugins_in_the_parent(monkeypatch):
+    """Each forked job then inherits them: the method's and the task's modules are imported
+    (a plugin that fails to load is left for the job to record)."""
+    import uuid
+
+    folder = Path(tempfile.mkdtemp())
+    names = {kind: f"lazy_{kind}_{uuid.uuid4().hex}" for kind in ("method", "task")}
+    for module in names.values():
+        (folder / f"{module}.py").write_text("LOADED = True\n")
+    monkeypatch.syspath_prepend(str(folder))
+
+    def plugins(kind):
+        return {"lazy": registry.PluginInfo(kind, "lazy", f"{names[kind]}:Missing",
+                                            "entry point (test)")}
+
+    monkeypatch.setattr(registry, "_plugins", plugins)
+    registry._load_entry_point.cache_clear()
+    monkeypatch.setattr(runner, "_drawn", [True])
+    spec = runner.JobSpec(cfg={"method": {"name": "lazy"}, "task": {"name": "lazy"}},
+                          hash="0" * 10, task_id=None, id="lazy__lazy__0")
+    try:
+        runner._import_before_fork(spec, {"figures": False})
+        assert all(sys.modules[m].LOADED for m in names.values())
+    finally:
+        for m in names.values():
+            sys.modules.pop(m, None)
+        registry._load_entry_point.cache_clear()
