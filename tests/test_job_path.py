@@ -56,7 +56,8 @@ class FakeMethod(Method):
     param_constraints = {"mode": Options([
         "ok", "raise", "fitfailed", "nanfield", "complex", "int", "shape", "exit", "exit3",
         "interrupt", "oserror", "enospc", "outputerror", "memory", "configerror", "contract",
-        "hang", "crash", "os_exit", "os_exit6", "spawn", "mp_child", "late_write", "os_exit0", "badinfo", "badmetric", "badfigure",
+        "hang", "crash", "os_exit", "os_exit6", "os_exit0", "spawn", "mp_child", "late_write",
+        "badinfo", "badfigure",
         "figure_enospc", "figure_enospc_nofile"])}
 
     def __init__(self, mode="ok", rate=1.0, seed=None):
@@ -212,7 +213,8 @@ class FakeTask(Task):
                          "outcome": Options(["ok", "skip", "skip_silent", "badarrays",
                                              "nomodelsave", "figure_raises",
                                              "figure_outputerror", "figure_enospc",
-                                             "wrongmetric", "noarrays", "ghostfigure", "engines", "load_fitfailed", "tuplefigure"])}
+                                             "wrongmetric", "noarrays", "ghostfigure",
+                                             "engines", "load_fitfailed", "tuplefigure"])}
 
     def __init__(self, sets=1, outcome="ok"):
         self.sets, self.outcome = sets, outcome
