@@ -5,7 +5,7 @@ kind of failure is recorded (the module docstring of ``lfdbench/runner.py``,
 ``lfdbench/errors.py``'s exit codes, README "Exit codes"), the checks of a fitted model,
 ``run.json`` written last with its artefacts, and the forked job process (time limit, crash,
 its own process group). Fast: in-file fake plugins (registered for the test only), no real
-fit; the forked tests take a fraction of a second each.
+fit; ~20 s in all, most of it forked jobs waiting on their time limits.
 
 Every fixture the tests use is defined here (``scripts/mutation_triage.py`` runs this file
 in-process and knows only a file's own fixtures and ``monkeypatch``).
