@@ -190,8 +190,11 @@ def test_progress_bar_reports_through_the_job_stage(capsys):
 def test_ctrl_c_stops_a_sweep_with_one_line_and_resumes(tmp_path):
     args = [sys.executable, "-m", "lfdbench.cli", "-m", "method=vfp,dmp",
             "task.shape=Angle,GShape,JShape", f"output_root={tmp_path}", "name=int", *FAST_TASK]
+    # as from a terminal: SIGINT at its default (a shell running this suite in the background
+    # leaves it ignored, and an ignored SIGINT is inherited, so Ctrl-C would never arrive)
     proc = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True, env=os.environ.copy())
+                            text=True, start_new_session=True, env=os.environ.copy(),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     sweep = tmp_path / "int"
     deadline = time.time() + 180
     while time.time() < deadline and len(list(sweep.glob("*/run.json"))) < 1:
