@@ -81,6 +81,17 @@ def test_a_velocity_that_overflows_ends_the_start_as_nonfinite():
     assert_same(ref, new)
 
 
+def test_a_state_that_overflows_ends_the_start_as_nonfinite():
+    # x' = (1e308, 0), a constant: the velocity stays finite, the state overflows to inf
+    # within the first 0.1 s (the step's samples are not finite)
+    poly = Polynomial(np.array([[0, 0]]), np.array([[1e308, 0.0]]))
+    t = np.linspace(0.0, 10.0, 101)
+    with np.errstate(all="ignore"):  # scipy's own step overflows
+        ref, new = both(poly, np.zeros((1, 2)), t)
+    assert ref[0].status == "nonfinite" and ref[0].message.startswith("state not finite by t=")
+    assert_same(ref, new)
+
+
 def test_a_call_whose_start_stalls_the_kernel_is_redone_by_scipy_exactly():
     # a stiff linear field: with a small budget RK45 stalls on the first start; the kernel
     # gives up and the whole batch is integrated by scipy (RK45, then BDF for that start)
