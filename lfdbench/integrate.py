@@ -107,7 +107,8 @@ _ENGINE_OVERRIDE: list = []
 
 def compiled_engine_enabled() -> bool:
     """Whether a polynomial field runs on the compiled RK45: not when ``use_engine("scipy")``
-    is in force or ``LFDBENCH_COMPILED_RK45=0``."""
+    is in force or ``LFDBENCH_COMPILED_RK45=0`` (or ``off``, ``false``, ``no``, in any case,
+    spaces around ignored; any other value, or none, leaves it on)."""
     if _ENGINE_OVERRIDE:
         return _ENGINE_OVERRIDE[-1] == "compiled"
     return os.environ.get("LFDBENCH_COMPILED_RK45", "1").strip().lower() not in (

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from lfdbench import IntegratorSettings, Polynomial, integrate_field
-from lfdbench.integrate import ENGINE_COUNTS, use_engine
+from lfdbench.integrate import ENGINE_COUNTS, compiled_engine_enabled, use_engine
 
 E_LIN = np.array([[1, 0], [0, 1]])
 
@@ -132,6 +132,19 @@ def test_other_solvers_and_the_switch_stay_on_scipy(monkeypatch):
     before = ENGINE_COUNTS["compiled"]
     (tr,) = integrate_field(poly, [[1.0, 1.0]], t, polynomial=poly)
     assert tr.engine == "compiled" and ENGINE_COUNTS["compiled"] == before + 1
+
+
+@pytest.mark.parametrize("value, enabled", [
+    ("0", False), ("off", False), (" OFF ", False), ("False", False), ("no", False),
+    ("NO", False), ("1", True), ("on", True), ("", True)])
+def test_the_environment_switch_and_its_spellings(monkeypatch, value, enabled):
+    monkeypatch.setenv("LFDBENCH_COMPILED_RK45", value)
+    assert compiled_engine_enabled() is enabled
+    # use_engine overrides the environment either way
+    with use_engine("compiled" if not enabled else "scipy"):
+        assert compiled_engine_enabled() is (not enabled)
+    monkeypatch.delenv("LFDBENCH_COMPILED_RK45")
+    assert compiled_engine_enabled() is True
 
 
 def test_polynomial_rejects_bad_descriptions():
