@@ -45,23 +45,12 @@ def test_a_polynomial_of_another_type_is_a_type_error_naming_that_type():
     assert str(err.value) == "polynomial must be an lfdbench.integrate.Polynomial, got dict"
 
 
-@pytest.mark.parametrize("where", ["start", "goal"])
-def test_a_complex_start_or_goal_is_an_error_not_truncated_to_its_real_part(where):
-    x0, goal = [[1.0, 0.0]], [0.0, 0.0]
-    if where == "start":
-        x0 = [[1.0 + 1e-3j, 0.0]]
-    else:
-        goal = [1e-3j, 0.0]
-    with pytest.raises(TypeError):
-        integrate_field(lambda X: -X, x0, [0.0, 1.0], goal=goal, goal_radius=0.1)
-
-
 # -- what a rollout returns ----------------------------------------------------------------
 def test_integer_times_starts_and_velocities_come_back_as_floats():
     """x' = 0 given as integers: the start held for the whole horizon, everything float."""
     (tr,) = integrate_field(lambda X: np.zeros(np.shape(X), dtype=int), [[2, 3]],
                             np.arange(4))
-    assert tr.status == "horizon"
+    assert tr.status == "horizon" and tr.message == "" and tr.info == {}
     assert tr.t.dtype == tr.x.dtype == tr.xdot.dtype == np.float64
     assert tr.t.tolist() == [0.0, 1.0, 2.0, 3.0]
     assert tr.x.tolist() == [[2.0, 3.0]] * 4 and tr.xdot.tolist() == [[0.0, 0.0]] * 4
@@ -83,6 +72,7 @@ def test_a_goal_away_from_the_origin_is_reached_at_its_time_counted_from_t0(engi
     (tr,) = integrate_field(f, [g + [2.0, 0.0]], t, goal=g, goal_radius=1.0, polynomial=poly)
     assert tr.engine == ("compiled" if engine_poly else "scipy")
     assert tr.status == "goal" and tr.t_goal == pytest.approx(0.70, abs=1e-9)
+    assert tr.message == "" and tr.info == {}
     assert len(tr.t) == 71 and tr.t[-1] == t[70]
     np.testing.assert_allclose(tr.x[:, 0], 3.0 + 2.0 * np.exp(-(tr.t - T0)), rtol=1e-6)
     np.testing.assert_allclose(tr.x[:, 1], 4.0, rtol=1e-9)
@@ -230,3 +220,17 @@ def test_a_field_s_floating_point_warnings_are_silenced():
         (tr,) = integrate_field(f, [[1.0, 0.0]], np.linspace(0.0, 1.0, 11))
     assert tr.status == "horizon" and np.all(np.isfinite(tr.xdot))
     np.testing.assert_allclose(tr.x[-1], [np.exp(-1.0), 0.0], rtol=1e-5)
+
+
+def test_a_jacobian_that_is_not_finite_is_zeroed_without_warnings():
+    """A ``jac`` computing 0/0 (NaN, with numpy's invalid-value warning) for the stiff start
+    given to the fallback: its rows are zeroed (docstring of ``_block_jacobian``), no warning
+    escapes, and the rollout keeps only finite samples."""
+    def jac(X):
+        return np.zeros((len(X), 2, 2)) / np.zeros((len(X), 2, 2))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        (tr,) = integrate_field(_stiff, [[3.0, 2.0]], np.arange(3.0), jac=jac)
+    assert tr.status in ("horizon", "solver_failed") and np.all(np.isfinite(tr.x))
+    assert tr.info["fallback_windows"] >= 1

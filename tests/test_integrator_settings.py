@@ -26,3 +26,14 @@ def test_a_bad_setting_is_one_error_naming_it(kwargs, message):
     with pytest.raises(ConfigError) as err:
         IntegratorSettings(**kwargs)
     assert str(err.value) == message
+
+
+def test_the_record_of_the_settings_names_the_library_and_every_field():
+    """What a run record stores under ``integrator`` (as in the committed records,
+    e.g. results/iiwa_fig6/*/run.json): the library and each setting by name."""
+    assert IntegratorSettings().as_dict() == {
+        "library": "scipy.integrate (OdeSolver, stepped by lfdbench)", "method": "RK45",
+        "rtol": 1e-06, "atol": 1e-06, "windows": 30, "max_evals": 2000, "fallback": "bdf",
+        "fallback_max_evals": 10000, "fallback_tol_factor": 0.001}
+    assert IntegratorSettings(method="BDF", windows=3).as_dict()["method"] == "BDF"
+    assert IntegratorSettings(method="BDF", windows=3).as_dict()["windows"] == 3

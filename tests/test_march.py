@@ -127,3 +127,21 @@ def test_huge_but_finite_states_leave_no_floating_point_warning():
                                 np.linspace(0.0, 100.0, 11), goal_radius=1.0)
     assert tr.status == "horizon"
     np.testing.assert_allclose(tr.x[:, 0], 1e150 + 1e160 * tr.t, rtol=1e-12)
+
+
+def test_a_row_retried_alone_still_gets_the_jacobian():
+    """An implicit method (BDF) with ``jac`` and a budget of 20 evaluations a window: the
+    batch of two starts gives up, each start is retried alone from there (and gives up
+    too, solver_failed); the retries also use ``jac`` (calls on one state)."""
+    calls = []
+
+    def jac(X):
+        calls.append(len(X))
+        return np.tile(-np.eye(2), (len(X), 1, 1))
+
+    out = integrate_field(lambda X: -X, [[1.0, 2.0], [-3.0, 0.5]], np.linspace(0.0, 2.0, 3),
+                          jac=jac, settings=IntegratorSettings(method="BDF", max_evals=20,
+                                                               fallback="none", windows=1))
+    assert [tr.status for tr in out] == ["solver_failed"] * 2
+    assert "more than 20 field evaluations" in out[0].message
+    assert set(calls) == {1, 2}

@@ -48,3 +48,11 @@ def test_a_bad_scale_is_one_error_naming_it(key, value):
     with pytest.raises(ValueError) as err:
         Polynomial(np.array([[1, 0]]), np.array([[1.0, 0.0]]), **{key: value})
     assert str(err.value) == f"Polynomial.{key} must be a positive finite number, got {value!r}"
+
+
+
+def test_evaluating_integer_states_gives_floats():
+    """f(x) = 4 ((x1 / 2)^2, x2 / 2) at integer states: the float values."""
+    poly = Polynomial(np.array([[2, 0], [0, 1]]), np.eye(2), input_scale=2.0, output_scale=4.0)
+    V = poly(np.array([[2, 4], [-2, 0]]))
+    assert V.dtype == np.float64 and V.tolist() == [[4.0, 8.0], [4.0, 0.0]]

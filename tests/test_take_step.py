@@ -46,7 +46,9 @@ def test_a_start_whose_state_overflows_ends_alone():
     with np.errstate(all="ignore"):  # scipy's own step overflows on the first start
         bad, good = integrate_field(f, [[0.0, 1.0], [1.0, -1.0]], t)
     assert bad.status == "nonfinite" and bad.message.startswith("state not finite by t=")
-    assert len(bad.t) == 1 and np.all(np.isfinite(bad.info["x_end"]))
+    # it ends at the last state it reached, finite, on its exact path (1e308 t, 1)
+    assert len(bad.t) == 1 and 0.0 < bad.info["t_end"] < 0.1
+    np.testing.assert_allclose(bad.info["x_end"], [1e308 * bad.info["t_end"], 1.0], rtol=1e-9)
     assert good.status == "horizon" and len(good.t) == 101
     np.testing.assert_allclose(good.x, np.array([1.0, -1.0]) * np.exp(-t)[:, None],
                                rtol=1e-5, atol=1e-6)
