@@ -145,3 +145,51 @@ def test_a_row_retried_alone_still_gets_the_jacobian():
     assert [tr.status for tr in out] == ["solver_failed"] * 2
     assert "more than 20 field evaluations" in out[0].message
     assert set(calls) == {1, 2}
+
+
+def test_the_batch_jacobian_is_block_diagonal_and_zero_only_on_a_non_finite_row():
+    """``_block_jacobian``'s docstring: one dense block for a single start, a block-diagonal
+    matrix for several (the starts do not interact), zeros for a row whose Jacobian is not
+    finite, and only for that row."""
+    from lfdbench.integrate import _block_jacobian
+
+    blocks = np.array([[[1.0, 2.0], [3.0, 4.0]],
+                       [[5.0, np.nan], [7.0, 8.0]],
+                       [[-1.0, 0.5], [0.25, -2.0]]])
+
+    def jac(X):  # per-state Jacobians, shape (k, 2, 2); the state is ignored
+        assert X.shape == (len(X), 2)
+        return blocks[:len(X)]
+
+    single = _block_jacobian(jac, 1, 2)(0.0, np.zeros(2))
+    assert isinstance(single, np.ndarray) and np.array_equal(single, blocks[0])
+    batch = _block_jacobian(jac, 3, 2)(0.0, np.zeros(6))
+    dense = batch.toarray()
+    expected = np.zeros((6, 6))
+    expected[0:2, 0:2] = blocks[0]
+    expected[4:6, 4:6] = blocks[2]  # the middle row (a NaN) gets zeros, the others stay
+    assert dense.shape == (6, 6) and np.array_equal(dense, expected)
+
+
+
+def test_an_implicit_solver_is_told_the_starts_do_not_interact(monkeypatch):
+    """Without an analytic Jacobian, an implicit solver estimates it by finite differences;
+    the starts of a batch do not interact (``_block_jacobian``'s docstring), so it is given
+    the block-diagonal sparsity (one n_dims x n_dims block a start): its estimate then costs
+    n_dims field calls for any number of starts, not n_dims per start."""
+    import lfdbench.integrate as integrate_module
+
+    seen = []
+    real = integrate_module._SOLVERS["BDF"]
+
+    def recording(*args, **kwargs):
+        seen.append(kwargs.get("jac_sparsity"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setitem(integrate_module._SOLVERS, "BDF", recording)
+    out = integrate_field(lambda X: -X, [[1.0, -2.0], [0.5, 0.5], [-1.0, 3.0]],
+                          np.linspace(0.0, 1.0, 11), settings=IntegratorSettings(method="BDF"))
+    assert [tr.status for tr in out] == ["horizon"] * 3
+    assert seen and seen[0] is not None
+    expected = np.kron(np.eye(3), np.ones((2, 2)))
+    assert np.array_equal(seen[0].toarray(), expected)
