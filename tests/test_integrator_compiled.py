@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from lfdbench import IntegratorSettings, Polynomial, integrate_field
-from lfdbench.integrate import ENGINE_COUNTS, use_engine
+from lfdbench.integrate import ENGINE_COUNTS, compiled_engine_enabled, use_engine
 
 E_LIN = np.array([[1, 0], [0, 1]])
 
@@ -81,6 +81,17 @@ def test_a_velocity_that_overflows_ends_the_start_as_nonfinite():
     assert_same(ref, new)
 
 
+def test_a_state_that_overflows_ends_the_start_as_nonfinite():
+    # x' = (1e308, 0), a constant: the velocity stays finite, the state overflows to inf
+    # within the first 0.1 s (the step's samples are not finite)
+    poly = Polynomial(np.array([[0, 0]]), np.array([[1e308, 0.0]]))
+    t = np.linspace(0.0, 10.0, 101)
+    with np.errstate(all="ignore"):  # scipy's own step overflows
+        ref, new = both(poly, np.zeros((1, 2)), t)
+    assert ref[0].status == "nonfinite" and ref[0].message.startswith("state not finite by t=")
+    assert_same(ref, new)
+
+
 def test_a_call_whose_start_stalls_the_kernel_is_redone_by_scipy_exactly():
     # a stiff linear field: with a small budget RK45 stalls on the first start; the kernel
     # gives up and the whole batch is integrated by scipy (RK45, then BDF for that start)
@@ -121,6 +132,19 @@ def test_other_solvers_and_the_switch_stay_on_scipy(monkeypatch):
     before = ENGINE_COUNTS["compiled"]
     (tr,) = integrate_field(poly, [[1.0, 1.0]], t, polynomial=poly)
     assert tr.engine == "compiled" and ENGINE_COUNTS["compiled"] == before + 1
+
+
+@pytest.mark.parametrize("value, enabled", [
+    ("0", False), ("off", False), (" OFF ", False), ("False", False), ("no", False),
+    ("NO", False), ("1", True), ("on", True), ("", True)])
+def test_the_environment_switch_and_its_spellings(monkeypatch, value, enabled):
+    monkeypatch.setenv("LFDBENCH_COMPILED_RK45", value)
+    assert compiled_engine_enabled() is enabled
+    # use_engine overrides the environment either way
+    with use_engine("compiled" if not enabled else "scipy"):
+        assert compiled_engine_enabled() is (not enabled)
+    monkeypatch.delenv("LFDBENCH_COMPILED_RK45")
+    assert compiled_engine_enabled() is True
 
 
 def test_polynomial_rejects_bad_descriptions():
