@@ -56,8 +56,7 @@ class PluginInfo:
     def load(self) -> type:
         """The plugin's class (imports an entry point on first use)."""
         if self.error is not None:
-            raise ContractError(f"{self.kind} plugin {self.name!r} ({self.target}) cannot be "
-                                f"imported: {self.error}")
+            raise _cannot_import(self.kind, self.name, self.target, self.error)
         if self.cls is not None:
             return self.cls
         return _load_entry_point(self.kind, self.name, self.target, self.dist)
@@ -105,8 +104,7 @@ def _load_entry_point(kind: str, name: str, target: str, dist: str | None = None
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # an ImportError, or anything a broken module raises
-        raise ContractError(f"{kind} plugin {name!r} ({target}) cannot be imported: "
-                            f"{_import_failure(exc, dist)}") from exc
+        raise _cannot_import(kind, name, target, _import_failure(exc, dist)) from exc
     cls = getattr(module, attr, None) if attr else None
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise ContractError(f"{target} is not a lfdbench {base.__name__} subclass")
@@ -114,9 +112,13 @@ def _load_entry_point(kind: str, name: str, target: str, dist: str | None = None
         cls.name = name
     missing = _missing_preload(cls)
     if missing is not None:
-        raise ContractError(f"{kind} plugin {name!r} ({target}) cannot be imported: "
-                            f"{_import_failure(missing, dist)}")
+        raise _cannot_import(kind, name, target, _import_failure(missing, dist))
     return cls
+
+
+def _cannot_import(kind: str, name: str, target: str, reason: str) -> ContractError:
+    """The one error for a plugin that cannot be used: its provider or a preload failed."""
+    return ContractError(f"{kind} plugin {name!r} ({target}) cannot be imported: {reason}")
 
 
 def _missing_preload(cls) -> ModuleNotFoundError | None:
@@ -245,9 +247,8 @@ def get_class(kind: str, name: str):
         try:
             importlib.import_module(module_name)
         except Exception as exc:
-            raise ContractError(f"{kind} plugin {name!r} ({info.target}) cannot be imported: "
-                                f"{_import_failure(exc, info.dist or _own_distribution())}"
-                                ) from exc
+            reason = _import_failure(exc, info.dist or _own_distribution())
+            raise _cannot_import(kind, name, info.target, reason) from exc
     return cls
 
 
