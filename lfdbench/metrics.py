@@ -52,13 +52,16 @@ def dtw_distance(a: np.ndarray, b: np.ndarray, max_dist: float | None = None) ->
 def min_dtw_distance(a: np.ndarray, refs) -> float:
     """Smallest :func:`dtw_distance` from ``a`` to any of ``refs``.
 
-    Exact. The references are taken in the order of a lower bound on their DTW
-    distance (:func:`dtw_lower_bound`); a reference whose bound already exceeds the
-    best distance so far is not computed, and one that is computed is abandoned
-    once it cannot beat it (dtaidistance's ``max_dist``). On a 30 T grid rollout
-    that never reaches the goal (tens of thousands of samples) this leaves about
-    one full DTW of the seven. A reference whose distance is NaN (a non-finite sample) is
-    ignored: inf if no distance is finite.
+    Exact: every distance that can be the smallest is dtaidistance's. The references are
+    taken in the order of a lower bound on their DTW distance (:func:`dtw_lower_bound`); a
+    reference whose bound already exceeds the best distance so far is not computed. One
+    whose bound does not is first tested by :func:`lfdbench._dtw.exceeds`, which stops as
+    soon as the cost so far plus a lower bound on the rest of the path passes the best
+    (a 30 T grid rollout that never reaches the goal has tens of thousands of samples, and
+    several demonstrations are within a fraction of a percent of the nearest); only one that
+    passes the test is computed, and abandoned once it cannot beat the best
+    (dtaidistance's ``max_dist``). A reference whose distance is NaN (a non-finite sample)
+    is ignored: inf if no distance is finite.
 
     Parameters
     ----------
@@ -66,15 +69,32 @@ def min_dtw_distance(a: np.ndarray, refs) -> float:
     refs : sequence of ndarray, each (n_b, n_dims)
     """
     refs = list(refs)  # the callees convert a and the references to float arrays
-    bounds = dtw_lower_bound(a, refs) if len(refs) > 1 else np.zeros(len(refs))
+    if len(refs) > 1:
+        per_sample, bounds = _nearest_bounds(a, refs)
+    else:
+        per_sample, bounds = [None] * len(refs), np.zeros(len(refs))
     best = np.inf
     for k in np.argsort(bounds, kind="stable"):
-        # the bound and dtaidistance's sum round differently: keep a margin far above both
+        # the bounds and dtaidistance's sum round differently: keep a margin far above both
         # rounding errors (relative ~n * 1e-16) so no reference that could win is skipped
-        if bounds[k] > best * (1.0 + _BOUND_MARGIN):
+        limit = best * (1.0 + _BOUND_MARGIN)
+        if bounds[k] > limit:
             break  # this and every later reference's distance exceed the best
+        if np.isfinite(best) and per_sample[k] is not None and _exceeds(a, refs[k],
+                                                                         per_sample[k], limit):
+            continue
         best = min(best, dtw_distance(a, refs[k], max_dist=best))
     return float(best)
+
+
+def _exceeds(a, ref, per_sample, limit) -> bool:
+    """:func:`lfdbench._dtw.exceeds` with ``rest[i]`` the sum of ``per_sample`` after ``i``."""
+    from . import _dtw  # numba: loaded on first use, not with lfdbench
+
+    rest = np.zeros(len(per_sample))
+    rest[:-1] = np.cumsum(per_sample[::-1])[::-1][1:]
+    return bool(_dtw.exceeds(np.ascontiguousarray(a, dtype=float),
+                             np.ascontiguousarray(ref, dtype=float), rest, float(limit)))
 
 
 #: relative slack of the DTW lower bound against rounding (see :func:`min_dtw_distance`)
@@ -106,27 +126,35 @@ def dtw_lower_bound(a: np.ndarray, refs) -> np.ndarray:
         0 (no bound claimed) where ``a`` or the reference is empty or has a
         non-finite sample.
     """
+    return _nearest_bounds(a, refs)[1]
+
+
+def _nearest_bounds(a, refs) -> tuple[list, np.ndarray]:
+    """:func:`dtw_lower_bound`'s bounds, and per reference the lower bounds on each sample of
+    ``a``'s distance to it that the first sum adds up (shape ``(n_a,)``; None where no bound
+    is claimed)."""
     from scipy.spatial import cKDTree
 
     a = np.asarray(a, float)
     n_a = len(a)
     if n_a == 0 or not np.all(np.isfinite(a)):  # (cKDTree refuses a non-finite a)
-        return np.zeros(len(refs))
+        return [None] * len(refs), np.zeros(len(refs))
     heads = np.arange(0, n_a, _BOUND_BLOCK)
     block_of = np.arange(n_a) // _BOUND_BLOCK
     # |a_i - c| for the first sample c of each sample's block
     to_head = np.linalg.norm(a - a[heads][block_of], axis=1)
     tree_a = cKDTree(a)
-    out = np.empty(len(refs))
+    per_sample, out = [], np.empty(len(refs))
     for k, b in enumerate(refs):  # cKDTree converts b
         if len(b) == 0 or not np.all(np.isfinite(b)):
+            per_sample.append(None)
             out[k] = 0.0
             continue
         head_nn = cKDTree(b).query(a[heads])[0]
-        from_a = np.maximum(head_nn[block_of] - to_head, 0.0).sum()
+        per_sample.append(np.maximum(head_nn[block_of] - to_head, 0.0))
         from_b = tree_a.query(b)[0].sum()
-        out[k] = max(from_a, from_b)
-    return out
+        out[k] = max(per_sample[-1].sum(), from_b)
+    return per_sample, out
 
 
 def normalised_dtw(rollout: np.ndarray, demo: np.ndarray) -> float:

@@ -383,6 +383,12 @@ def _import_before_fork(spec: JobSpec, job_cfg: dict):
     except Exception:
         pass
     try:
+        from . import _dtw
+
+        _dtw.warm_up()  # min_dtw_distance's kernel (0.5 s to load in a fresh process)
+    except Exception:
+        pass
+    try:
         environment_info()
         _validator()
         if job_cfg.get("figures", True):

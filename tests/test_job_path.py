@@ -1318,6 +1318,22 @@ def test_import_before_fork_loads_the_compiled_engine_for_a_polynomial_method(fa
     assert fake_rk45.warmed == 1
 
 
+def test_import_before_fork_loads_the_dtw_kernel_for_every_job(fakes, monkeypatch):
+    """min_dtw_distance's compiled test (lfdbench._dtw) is loaded in the worker, once for
+    all its forked jobs, whatever the method; a failing load fails no job."""
+    import lfdbench
+
+    warmed = []
+    fake = SimpleNamespace(warm_up=lambda: warmed.append(1))
+    monkeypatch.setitem(sys.modules, "lfdbench._dtw", fake)
+    monkeypatch.setattr(lfdbench, "_dtw", fake, raising=False)
+    monkeypatch.setattr(runner, "_drawn", [True])
+    runner._import_before_fork(runner.JobSpec.from_config(cfg()), {})
+    assert warmed == [1]
+    fake.warm_up = lambda: 1 / 0
+    runner._import_before_fork(runner.JobSpec.from_config(cfg()), {})
+
+
 @pytest.mark.parametrize("kind", ["timeout", "cancelled"])
 def test_a_job_slurm_stops_is_recorded_with_slurms_reason(fakes, job_dir, monkeypatch, kind):
     from contextlib import contextmanager

@@ -226,33 +226,62 @@ def test_min_dtw_computes_a_reference_within_the_bound_margin_of_the_best():
     assert min_dtw_distance(a, [ref_k, ref_j]) == d_k
 
 
-def test_min_dtw_skips_a_reference_whose_bound_exceeds_the_best_and_abandons_past_it(monkeypatch):
+def test_min_dtw_skips_a_reference_whose_bound_exceeds_the_best_and_tests_the_others(monkeypatch):
     """The documented pruning, counted: a = (0,0) and single-point references, whose DTW is
     their distance to the origin and equal to their bound. Of (1.5, 0) and (1, 0) only (1, 0)
     is computed (bound 1.5 > best 1). Then a = (0,0), (10,0) against itself shifted by
     (0, 0.5) (DTW 0.5 + 0.5 = 1) and against that shifted copy reversed (DTW 2 sqrt(100.25));
-    both bounds are 1 (each sample of the references is 0.5 from a), so both are computed, the
-    second with max_dist = 1, the best so far, and abandoned (inf)."""
+    both bounds are 1 (each sample of the references is 0.5 from a), so the second is not
+    ruled out by its bound: the compiled test is asked whether it exceeds the best, 1 (plus
+    the margin), says yes, and dtaidistance is not called for it."""
     from lfdbench import metrics
 
-    calls = []
-    real = metrics.dtw_distance
+    calls, tests = [], []
+    real, real_test = metrics.dtw_distance, metrics._exceeds
 
     def spy(a, b, max_dist=None):
         out = real(a, b, max_dist=max_dist)
         calls.append((b.tolist(), max_dist, out))
         return out
 
+    def spy_test(a, ref, per_sample, limit):
+        out = real_test(a, ref, per_sample, limit)
+        tests.append((ref.tolist(), limit, out))
+        return out
+
     monkeypatch.setattr(metrics, "dtw_distance", spy)
+    monkeypatch.setattr(metrics, "_exceeds", spy_test)
     origin = np.zeros((1, 2))
     assert metrics.min_dtw_distance(origin, [np.array([[1.5, 0.0]]), np.array([[1.0, 0.0]])]) == 1.0
-    assert calls == [([[1.0, 0.0]], np.inf, 1.0)]
+    assert calls == [([[1.0, 0.0]], np.inf, 1.0)] and tests == []
     calls.clear()
     a = np.array([[0.0, 0.0], [10.0, 0.0]])
     near, far = a + [0.0, 0.5], (a + [0.0, 0.5])[::-1].copy()
     assert metrics.dtw_lower_bound(a, [near, far]).tolist() == [1.0, 1.0]
     assert metrics.min_dtw_distance(a, [near, far]) == 1.0
-    assert calls == [(near.tolist(), np.inf, 1.0), (far.tolist(), 1.0, np.inf)]
+    assert calls == [(near.tolist(), np.inf, 1.0)]
+    assert tests == [(far.tolist(), 1.0 + metrics._BOUND_MARGIN, True)]
+
+
+def test_min_dtw_on_a_long_parked_path_calls_dtaidistance_once(monkeypatch):
+    """A path that creeps for 3,000 samples near a point (a 30 T grid rollout parked at a
+    spurious equilibrium) against 7 references whose bounds are close: only the nearest
+    reference is computed by dtaidistance; the compiled test rules out the others."""
+    from lfdbench import metrics
+
+    rng = np.random.default_rng(21)
+    head = np.linspace([40.0, 30.0], [5.0, 5.0], 200)
+    park = np.linspace([5.0, 5.0], [4.0, 4.2], 3000)
+    a = np.vstack([head, park])
+    refs = [np.linspace([40.0, 30.0], [0.0, 0.0], 300) + rng.normal(0, 0.5, (300, 2))
+            for _ in range(7)]
+    calls = []
+    real = metrics.dtw_distance
+    monkeypatch.setattr(metrics, "dtw_distance",
+                        lambda x, y, max_dist=None: calls.append(max_dist) or real(x, y, max_dist))
+    got = metrics.min_dtw_distance(a, refs)
+    assert got == min(real(a, b) for b in refs)
+    assert calls == [np.inf]
 
 
 def _block_bound(a, b, block):
@@ -355,3 +384,62 @@ def test_paths_of_different_shapes_are_one_clear_error(metric):
     """Both time-paired metrics name the problem and both shapes."""
     with pytest.raises(ValueError, match=r"same shape, got \(4, 2\) and \(3, 2\)"):
         metric(np.zeros((4, 2)), np.ones((3, 2)))
+
+
+def _exact_nearest(a, b):
+    """min_j |a_i - b_j| for every sample of a: the tightest valid per-sample bound."""
+    return np.linalg.norm(a[:, None] - b[None], axis=2).min(axis=1)
+
+
+def _rest(per_sample):
+    """rest[i] = sum of per_sample after i (what the compiled test takes)."""
+    return np.concatenate([np.cumsum(per_sample[::-1])[::-1][1:], [0.0]])
+
+
+@pytest.mark.parametrize("n_dims", [1, 2, 3])
+def test_compiled_dtw_test_decides_against_the_oracle(n_dims):
+    """``_dtw.exceeds`` is True just above the distance's reach and False at or just below
+    it: with the exact nearest-sample bounds, with no bound (rest = 0), on random walks of
+    1-60 samples in 1-3 dimensions, including single samples."""
+    from lfdbench import _dtw
+
+    rng = np.random.default_rng(30 + n_dims)
+    for trial in range(60):
+        a = np.cumsum(rng.standard_normal((int(rng.integers(1, 60)), n_dims)), axis=0)
+        b = np.cumsum(rng.standard_normal((int(rng.integers(1, 60)), n_dims)), axis=0)
+        true = dtw_distance_reference(a, b)
+        for rest in (_rest(_exact_nearest(a, b)), np.zeros(len(a))):
+            assert _dtw.exceeds(a, b, rest, true * (1 - 1e-9) - 1e-12), trial
+            assert not _dtw.exceeds(a, b, rest, true * (1 + 1e-9) + 1e-12), trial
+
+
+def test_compiled_dtw_test_on_hand_made_paths():
+    """a = (0), (10) against b = (0), (10): DTW 0; against b reversed: the path pays 10 at
+    both ends, 20. Against the single sample (4): 4 + 6 = 10, with or without the valid
+    bound rest = (6, 0) (sample (10) is 6 from (4))."""
+    from lfdbench import _dtw
+
+    a = np.array([[0.0], [10.0]])
+    assert not _dtw.exceeds(a, a.copy(), np.zeros(2), 0.0)
+    assert _dtw.exceeds(a, a[::-1].copy(), np.zeros(2), 19.999)
+    assert not _dtw.exceeds(a, a[::-1].copy(), np.zeros(2), 20.0)
+    assert _dtw.exceeds(a, np.array([[4.0]]), np.array([6.0, 0.0]), 9.999)
+    assert not _dtw.exceeds(a, np.array([[4.0]]), np.array([6.0, 0.0]), 10.0)
+    assert not _dtw.exceeds(a, np.array([[4.0]]), np.zeros(2), 10.0)
+    assert _dtw.exceeds(a, np.array([[4.0]]), np.zeros(2), 9.999)
+
+
+def test_min_dtw_per_sample_bounds_sum_to_the_first_bound():
+    """The per-sample bounds the compiled test is given are those whose sum is the first of
+    the two sums of :func:`dtw_lower_bound`, and none exceeds the sample's true distance to
+    the reference."""
+    from lfdbench.metrics import _nearest_bounds, dtw_lower_bound
+
+    rng = np.random.default_rng(12)
+    a = np.cumsum(rng.standard_normal((257, 2)), axis=0)
+    refs = [np.cumsum(rng.standard_normal((90, 2)), axis=0) for _ in range(3)]
+    per_sample, bounds = _nearest_bounds(a, refs)
+    assert bounds.tolist() == dtw_lower_bound(a, refs).tolist()
+    for b, rows, bound in zip(refs, per_sample, bounds):
+        assert rows.shape == (257,) and rows.sum() <= bound
+        assert np.all(rows <= _exact_nearest(a, b) + 1e-12)
