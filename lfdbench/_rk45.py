@@ -21,27 +21,16 @@ instead of compiling; :func:`warm_up` does that outside any timed region.
 
 from __future__ import annotations
 
-import os
 import time
-from pathlib import Path
 
 import numpy as np
+from scipy.integrate import RK45
+from scipy.integrate._ivp import rk as _rk
 
+from .compiled import import_numba
+from .compiled import numba_cache_folder as cache_folder  # noqa: F401  (named in run records)
 
-def cache_folder() -> Path:
-    """Where numba keeps the compiled kernels: ``$NUMBA_CACHE_DIR`` if set, else
-    ``$LFDBENCH_CACHE/numba`` (default ``~/.cache/lfdbench/numba``)."""
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return Path(os.environ["NUMBA_CACHE_DIR"])
-    root = os.environ.get("LFDBENCH_CACHE") or Path.home() / ".cache" / "lfdbench"
-    return Path(root) / "numba"
-
-
-os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_folder()))
-
-import numba  # noqa: E402  (after NUMBA_CACHE_DIR is set: numba reads it on import)
-from scipy.integrate import RK45  # noqa: E402
-from scipy.integrate._ivp import rk as _rk  # noqa: E402
+numba = import_numba()  # with NUMBA_CACHE_DIR set: numba reads it on import
 
 NUMBA_VERSION = numba.__version__
 

@@ -1,0 +1,36 @@
+"""The one disk cache of compiled (numba) kernels, set before numba is imported.
+
+numba reads ``NUMBA_CACHE_DIR`` once, when it is imported, so every module that compiles
+kernels (the harness's RK45 in :mod:`lfdbench._rk45`, a plugin's own) imports numba
+through :func:`import_numba`: all of them then load from, and write to, the same folder.
+Importing this module does not import numba (process starts stay cheap).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def numba_cache_folder() -> Path:
+    """Where numba keeps the compiled kernels: ``$NUMBA_CACHE_DIR`` if set, else
+    ``$LFDBENCH_CACHE/numba`` (default ``~/.cache/lfdbench/numba``)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return Path(os.environ["NUMBA_CACHE_DIR"])
+    root = os.environ.get("LFDBENCH_CACHE") or Path.home() / ".cache" / "lfdbench"
+    return Path(root) / "numba"
+
+
+def import_numba():
+    """The ``numba`` module, imported with ``NUMBA_CACHE_DIR`` set to
+    :func:`numba_cache_folder` (unless the environment already sets it).
+
+    Raises
+    ------
+    ImportError
+        numba is not installed.
+    """
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_folder()))
+    import numba
+
+    return numba
