@@ -22,6 +22,7 @@ from lfdbench import Demonstration
 from lfdbench.errors import FitFailed
 from lfdbench.methods.gmr import seds as seds_module
 from lfdbench.methods.gmr.clfdm import CLFDM, _WSAQF
+from lfdbench.methods.gmr.mixture import StackedGMR
 from lfdbench.methods.gmr.seds import SEDS
 
 # -- CVF-P -----------------------------------------------------------------------------------
@@ -241,16 +242,10 @@ def test_seds_slsqp_fit_meets_the_margin_on_data_that_pull_against_it():
 
 
 # -- CLF-DM ----------------------------------------------------------------------------------
-class _Linear:
-    """A stand-in for the GMR base field: x' = B x."""
-
-    n_dims = 2
-
-    def __init__(self, B):
-        self.B = np.asarray(B, float)
-
-    def __call__(self, X):
-        return np.asarray(X, float) @ self.B.T
+def _linear(B) -> StackedGMR:
+    """The GMR base field x' = B x exactly: one component (responsibility 1), no offset."""
+    return StackedGMR.from_linear(np.ones(1), np.zeros((1, 2)), np.asarray(B, float)[None],
+                                  covariances_x=np.eye(2)[None])
 
 
 ROTATION = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -259,7 +254,7 @@ X_CHECK = np.array([[-30.0, -20.0], [30.0, 25.0], [5.0, -10.0]])  # _verify boxe
 
 def _clfdm(P0, base, rho0=1.0):
     model = CLFDM(rho0=rho0)
-    model.gmr_ = _Linear(base)
+    model.gmr_ = _linear(base)
     model.energy_ = _WSAQF(np.array([1.0]), np.zeros((0, 2)), np.array([P0], float), 1.0)
     model.energy_scale_ = 1.0
     return model

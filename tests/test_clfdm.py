@@ -91,7 +91,10 @@ def test_correction_enforces_the_decrease_rate(small, rho_form):
     F = model.base_field(X)
     calm = np.sum(g * F, axis=1) + rho < 0
     assert calm.any()
-    np.testing.assert_array_equal(model.predict(X)[calm], F[calm])
+    np.testing.assert_array_equal(model._numpy_predict(X)[calm], F[calm])
+    # the compiled field: the same GMR velocity, summed in another order than numpy's
+    np.testing.assert_allclose(model.predict(X)[calm], F[calm], rtol=1e-12,
+                               atol=1e-12 * np.abs(F).max())
 
 
 def test_lyapunov_function_is_positive_definite_with_matching_gradient(small):

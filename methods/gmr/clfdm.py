@@ -33,6 +33,11 @@ code's feasible set (eigenvalues of ``P_l`` at least ``tol_mat_bias``, trace
 one: its ``upperBoundEigenValue``), so an unconstrained quasi-Newton method
 (L-BFGS-B, analytic gradient) solves the constrained problem. Priors are a
 softmax (positive, summing to one: the code's ``optimizePriors``).
+
+The field and its Jacobian are evaluated by compiled kernels (:mod:`.kernels`, numba): an
+ODE solver calls them on one to a few points at a time, where numpy's per-call dispatch
+dominated (~0.1 ms a call). ``_numpy_predict`` and ``_numpy_jacobian`` are the same
+formulas in numpy, the kernels' reference in the tests.
 """
 
 from __future__ import annotations
@@ -107,7 +112,9 @@ class CLFDM(Method):
 
     name = "clfdm"
     display_name = "CLFDM"
-    preload = ("sklearn.mixture",)  # imported when the method runs, not at discovery
+    # imported when the method runs, not at discovery: scikit-learn's EM, and the compiled
+    # field (numba and its kernels, loaded once per sweep worker before it forks its jobs)
+    preload = ("sklearn.mixture", f"{__package__}.kernels")
     order = 2
     version = "1"
     reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning control Lyapunov function "
@@ -187,6 +194,7 @@ class CLFDM(Method):
     def _fit(self, demos: Sequence[Demonstration]) -> "CLFDM":
         t_start = time.perf_counter()
         self.validate_params()
+        self.__dict__.pop("_kernel_args", None)
         demos = validate_demos(demos)
         n_dims = demos[0].n_dims
         if self.upper_bound_eigenvalue and not self.tol_mat_bias < 1.0 / n_dims:
@@ -220,10 +228,16 @@ class CLFDM(Method):
         clf_info["seconds"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        verify = self._verify(X)
+        verify = self._verify(X)  # on the compiled field the rollouts use
         verify["seconds"] = time.perf_counter() - t0
+        kernels = _kernels()
+        field = {"kernel": f"{__package__}.kernels (numba)", "numba": kernels.NUMBA_VERSION,
+                 "cache": kernels.CACHE_FOLDER,
+                 # once per process: a sweep worker's import, inherited by its forked jobs
+                 "load_s": kernels.LOAD_SECONDS}
         self.fit_info_ = {"n_samples": int(len(X)), "gmm": gmm_info, "clf": clf_info,
-                          "verification": verify, "seconds": time.perf_counter() - t_start}
+                          "verification": verify, "field": field,
+                          "seconds": time.perf_counter() - t_start}
         if not verify["passed"]:
             raise FitFailed("certificate_violated",
                             f"the corrected field does not decrease V everywhere on the check "
@@ -341,7 +355,8 @@ class CLFDM(Method):
         return self.rho0 * (1.0 - np.exp(-self.kappa0 * r)) / self.energy_scale_
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Stabilised velocities ``f(x) + u(x)``.
+        """Stabilised velocities ``f(x) + u(x)``, by the compiled kernel
+        (:func:`.kernels.predict`; :meth:`_numpy_predict` is the same in numpy).
 
         Parameters
         ----------
@@ -352,6 +367,12 @@ class CLFDM(Method):
         ndarray, shape (n_points, n_dims)
         """
         X = self._states(X)
+        kernels = _kernels()
+        return kernels.predict(kernels.as_states(X), *self._field_args())
+
+    def _numpy_predict(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`predict` in numpy (the reference the kernel is tested against)."""
+        X = self._states(X)
         F = self.gmr_(X)
         g = self.energy_.grad(X)
         g2 = np.einsum("ni,ni->n", g, g)
@@ -359,6 +380,21 @@ class CLFDM(Method):
         active = (excess > 0) & (g2 > 0)  # g = 0 only at the goal, where excess = 0
         lam = np.divide(excess, g2, out=np.zeros_like(excess), where=active)
         return F - lam[:, None] * g
+
+    def _field_args(self) -> tuple:
+        """The compiled kernels' arguments after the states: the fitted arrays (copied once
+        per fit into the kernels' layout, and not pickled) and the rho parameters."""
+        cached = self.__dict__.get("_kernel_args")
+        if cached is None or cached[0] is not self.gmr_ or cached[1] is not self.energy_:
+            arrays = _kernels().field_arrays(self.gmr_, self.energy_)
+            cached = self._kernel_args = (self.gmr_, self.energy_, arrays)
+        return (*cached[2], self.rho_form == "code", float(self.rho0), float(self.kappa0),
+                float(self.energy_scale_))
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_kernel_args", None)  # derived from gmr_ and energy_, rebuilt on first use
+        return state
 
     def _states(self, X: np.ndarray) -> np.ndarray:
         """``X`` as float states of the fitted dimension, shape (n_points, n_dims)."""
@@ -375,7 +411,8 @@ class CLFDM(Method):
         ``lam = excess / |grad V|^2``), ``J_f - grad V (grad lam)^T - lam H`` with ``H`` the
         Hessian of V. The field is only piecewise smooth (the switch and the WSAQF's
         ``max(0, .)``): on a switch this is the Jacobian of the side the state is on. The
-        harness integrator's implicit fallback uses it instead of finite differences.
+        harness integrator's implicit fallback uses it instead of finite differences. Computed
+        by the compiled kernel (:func:`.kernels.jacobian`; :meth:`_numpy_jacobian` in numpy).
 
         Parameters
         ----------
@@ -385,6 +422,12 @@ class CLFDM(Method):
         -------
         ndarray, shape (n_points, n_dims, n_dims)
         """
+        X = self._states(X)
+        kernels = _kernels()
+        return kernels.jacobian(kernels.as_states(X), *self._field_args())
+
+    def _numpy_jacobian(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`jacobian` in numpy (the reference the kernel is tested against)."""
         X = self._states(X)
         F = self.gmr_(X)
         JF = self.gmr_.jacobian(X)
@@ -430,6 +473,9 @@ class CLFDM(Method):
                                   "the original demo's values for that form",
             "correction_switch": "u applied where grad V^T f + rho > 0 (the code uses >=; "
                                  "same field)",
+            "field_evaluation": "predict and jacobian by compiled numba kernels (one loop per "
+                                "point, methods/gmr/kernels.py), the numpy formulas to rounding "
+                                f"(numba {_numba_version()})",
             "objective": "mean over samples of (1+w)/2 sign(psi) psi^2 + (1-w)/2 psi^2, "
                          "psi = cos(grad V, xdot) (paper's form; the code sums, same optimum)",
             "samples_dropped": "samples with xdot = 0 or x = 0 (psi undefined; the code scores "
@@ -451,6 +497,28 @@ class CLFDM(Method):
                                       "rho0=1, kappa0=0.1: the original demo_CLFDM_Learning; "
                                       "K=10: the Python port's LASA setting (the paper gives none)",
         }
+
+
+def _numba_version() -> str:
+    """numba's installed version, looked up without importing it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("numba")
+    except PackageNotFoundError:
+        return "not installed"
+
+
+_KERNELS: list = []  # the compiled-field module, imported on first use (it imports numba)
+
+
+def _kernels():
+    """:mod:`.kernels`, imported once (``preload`` has a sweep worker import it first)."""
+    if not _KERNELS:
+        from . import kernels
+
+        _KERNELS.append(kernels)
+    return _KERNELS[0]
 
 
 class _WSAQF:
