@@ -116,7 +116,7 @@ class CLFDM(Method):
     # field (numba and its kernels, loaded once per sweep worker before it forks its jobs)
     preload = ("sklearn.mixture", f"{__package__}.kernels")
     order = 2
-    version = "1"
+    version = "2"  # 2: the field compiled (kernels.py); same formulas, rounding-level differences
     reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning control Lyapunov function "
                  "to ensure stability of dynamical system-based robot reaching motions', "
                  "Robotics and Autonomous Systems 62(6):752-765, 2014")
