@@ -18,7 +18,7 @@ hydra:
     max_nbytes: null
     mmap_mode: r
   sweeper:
-    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    _target_: hydra_plugins.lfdbench_launcher.sweeper.CheckedSweeper
     max_batch_size: null
     params:
       method: vfp,cvfp,dmp,seds,clfdm
@@ -127,12 +127,12 @@ hydra:
     hydra: []
     task:
     - +experiment=lasa_all
-    - output_root=outputs
+    - output_root=/work/runs/run2
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=lasa_all,output_root=outputs,progress=false
+    override_dirname: +experiment=lasa_all,output_root=/work/runs/run2,progress=false
     id: ???
     num: ???
     config_name: config
@@ -168,7 +168,7 @@ hydra:
       hydra/hydra_logging: default
       hydra/hydra_help: default
       hydra/help: default
-      hydra/sweeper: basic
+      hydra/sweeper: lfdbench
       hydra/launcher: local_parallel
       hydra/output: default
   verbose: false
@@ -207,7 +207,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: lasa_all
-output_root: outputs
+output_root: /work/runs/run2
 force: false
 retry_failed: false
 timeout_s: 1800

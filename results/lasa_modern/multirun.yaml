@@ -18,7 +18,7 @@ hydra:
     max_nbytes: null
     mmap_mode: r
   sweeper:
-    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    _target_: hydra_plugins.lfdbench_launcher.sweeper.CheckedSweeper
     max_batch_size: null
     params:
       method: seds,clfdm,lpvds,nnbc,sdsef,sdd
@@ -128,8 +128,8 @@ hydra:
     hydra: []
     task:
     - +experiment=lasa_modern
-    - output_root=outputs
     - method=clfdm
+    - output_root=outputs
     - progress=false
   job:
     name: app
@@ -170,7 +170,7 @@ hydra:
       hydra/hydra_logging: default
       hydra/hydra_help: default
       hydra/help: default
-      hydra/sweeper: basic
+      hydra/sweeper: lfdbench
       hydra/launcher: local_parallel
       hydra/output: default
   verbose: false

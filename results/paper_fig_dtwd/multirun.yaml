@@ -18,7 +18,7 @@ hydra:
     max_nbytes: null
     mmap_mode: r
   sweeper:
-    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    _target_: hydra_plugins.lfdbench_launcher.sweeper.CheckedSweeper
     max_batch_size: null
     params:
       method: vfp,cvfp,dmp,seds,clfdm
@@ -127,12 +127,13 @@ hydra:
     hydra: []
     task:
     - +experiment=paper_fig_dtwd
+    - method=clfdm
     - output_root=outputs
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=paper_fig_dtwd,output_root=outputs,progress=false
+    override_dirname: +experiment=paper_fig_dtwd,method=clfdm,output_root=outputs,progress=false
     id: ???
     num: ???
     config_name: config
@@ -161,25 +162,36 @@ hydra:
     choices:
       experiment: paper_fig_dtwd
       task: lasa
-      method: vfp
+      method: clfdm
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
       hydra/hydra_logging: default
       hydra/hydra_help: default
       hydra/help: default
-      hydra/sweeper: basic
+      hydra/sweeper: lfdbench
       hydra/launcher: local_parallel
       hydra/output: default
   verbose: false
 method:
-  name: vfp
-  degree: 5
-  path_degree: 1
-  path_pieces: null
-  path_tol: 0.02
-  goal_equilibrium: true
-  ridge: 0.0
+  name: clfdm
+  n_components: 10
+  n_asymmetric: 1
+  w: 0.0001
+  tol_mat_bias: 0.1
+  optimize_priors: true
+  upper_bound_eigenvalue: true
+  rho_form: code
+  rho0: 1.0
+  kappa0: 0.1
+  subsample: 1
+  max_iter: 500
+  tol_stopping: 1.0e-10
+  n_restarts: 1
+  gmm_reg_covar: 1.0e-06
+  gmm_n_init: 1
+  gmm_max_iter: 500
+  seed: null
 task:
   name: lasa
   shape: Angle
