@@ -20,13 +20,10 @@ import math
 
 import numpy as np
 
-from .compiled import import_numba
-
-# the compiled RK45's options (lfdbench._rk45): cached on disk, no fast-math, numpy's errors
-jit = import_numba().njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+from .compiled import njit
 
 
-@jit
+@njit()
 def exceeds(a, b, rest, limit):
     """Whether the DTW distance (sum of Euclidean costs) of ``a`` and ``b`` exceeds ``limit``.
 
@@ -92,6 +89,11 @@ def exceeds(a, b, rest, limit):
 
 
 def warm_up() -> None:
-    """Load (or compile, on a cold cache) the kernel by running it once on tiny paths."""
+    """Load (or compile, on a cold cache) the kernel by running it once on tiny paths, with
+    the reference writeable and read-only (a task's demonstrations are read-only: numba
+    compiles one variant for each)."""
     one = np.zeros((1, 2))
-    exceeds(one, one, np.zeros(1), 1.0)
+    frozen = one.copy()
+    frozen.flags.writeable = False
+    for ref in (one, frozen):
+        exceeds(one, ref, np.zeros(1), 1.0)

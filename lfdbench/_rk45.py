@@ -27,12 +27,10 @@ import numpy as np
 from scipy.integrate import RK45
 from scipy.integrate._ivp import rk as _rk
 
-from .compiled import import_numba
+from .compiled import import_numba, njit
 from .compiled import numba_cache_folder as cache_folder  # noqa: F401  (named in run records)
 
-numba = import_numba()  # with NUMBA_CACHE_DIR set: numba reads it on import
-
-NUMBA_VERSION = numba.__version__
+NUMBA_VERSION = import_numba().__version__
 
 # The tableau and controller constants, as scipy's RK45 defines them.
 _A = np.ascontiguousarray(RK45.A, dtype=float)
@@ -49,7 +47,7 @@ END_GOAL, END_DIVERGED, END_NONFINITE_STATE, END_NONFINITE_VELOCITY = 1, 2, 3, 4
 #: why the kernel gave up on the rows still going
 GAVE_UP_NONE, GAVE_UP_STALLED, GAVE_UP_TOO_SMALL = 0, 1, 2
 
-_jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_jit = njit()
 
 
 @_jit

@@ -3,7 +3,8 @@
 numba reads ``NUMBA_CACHE_DIR`` once, when it is imported, so every module that compiles
 kernels (the harness's RK45 in :mod:`lfdbench._rk45`, a plugin's own) imports numba
 through :func:`import_numba`: all of them then load from, and write to, the same folder.
-Importing this module does not import numba (process starts stay cheap).
+:func:`njit` compiles with the one set of options they share. Importing this module does not
+import numba (process starts stay cheap).
 """
 
 from __future__ import annotations
@@ -34,3 +35,19 @@ def import_numba():
     import numba
 
     return numba
+
+
+def njit(*signature, cache: bool = True):
+    """``numba.njit`` with the options every lfdbench kernel uses: cached on disk (``cache``),
+    no fast-math (results as written), the GIL released, numpy's error model (a division by
+    zero gives inf or nan, as in numpy, instead of raising).
+
+    Parameters
+    ----------
+    *signature : str, optional
+        An explicit signature: the kernel is compiled (or loaded) at once, for it only.
+    cache : bool
+        False for a helper compiled into cached kernels that call it.
+    """
+    return import_numba().njit(*signature, cache=cache, nogil=True, fastmath=False,
+                               error_model="numpy")

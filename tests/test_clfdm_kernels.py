@@ -8,9 +8,6 @@ and 2 asymmetric terms.
 """
 
 import pickle
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +17,6 @@ from lfdbench import Demonstration, load_model
 from lfdbench.checks import synthetic_demos
 from lfdbench.methods.gmr import CLFDM
 
-REPO = Path(__file__).resolve().parents[1]
 RTOL = 1e-12
 
 
@@ -213,19 +209,3 @@ def test_fit_records_the_compiled_field():
     assert field["numba"] == numba.__version__ and field["load_s"] > 0
     assert "kernels" in field["kernel"]
     assert f"numba {numba.__version__}" in model.choices()["field_evaluation"]
-
-
-def test_kernels_stay_out_of_discovery_and_come_with_get_class():
-    """numba and the kernels are not imported by discovering the plugins (``lfdbench list``),
-    and are by resolving CLF-DM for a job (a sweep worker, before it forks its jobs)."""
-    code = ("import sys\nfrom lfdbench import registry\n"
-            "registry.loadable('method'); registry.loadable('task')\n"
-            "print('at_start', 'numba' in sys.modules,"
-            " any(m.endswith('gmr.kernels') for m in sys.modules))\n"
-            "registry.get_class('method', 'clfdm')\n"
-            "print('after_get_class', 'numba' in sys.modules,"
-            " any(m.endswith('gmr.kernels') for m in sys.modules))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
-    assert out.returncode == 0, out.stderr
-    expected = ["at_start", "False", "False", "after_get_class", "True", "True"]
-    assert out.stdout.split() == expected, out.stdout

@@ -299,19 +299,27 @@ def test_third_party_method_and_task_sweep_beside_builtins(toy_plugin, toy_task,
     assert "## PathError (m)" in variants and "Toy linear" in variants
 
 
-def test_preload_modules_stay_out_of_a_process_start_and_come_with_get_class():
-    """A plugin's ``preload`` (scikit-learn for SEDS, CLF-DM and LPV-DS) is not imported by
-    discovering every plugin (what ``lfdbench list`` and the configs need), and is by
-    ``get_class``, which resolves a plugin for a job (a sweep worker then holds it for its
-    forked jobs)."""
+@pytest.mark.parametrize("method, absent, present", [
+    ("seds", ("sklearn",), ("sklearn.mixture",)),
+    # CLF-DM's compiled field (its kernels module imports numba) comes the same way
+    ("clfdm", ("sklearn", "numba", "lfdbench.methods.gmr.kernels"),
+     ("sklearn.mixture", "numba", "lfdbench.methods.gmr.kernels")),
+])
+def test_preload_modules_stay_out_of_a_process_start_and_come_with_get_class(method, absent,
+                                                                          present):
+    """A plugin's ``preload`` (scikit-learn for SEDS, CLF-DM and LPV-DS; CLF-DM's kernels) is
+    not imported by discovering every plugin (what ``lfdbench list`` and the configs need),
+    and is by ``get_class``, which resolves a plugin for a job (a sweep worker then holds it
+    for its forked jobs)."""
     code = ("import sys\nfrom lfdbench import registry\n"
             "registry.loadable('method'); registry.loadable('task')\n"
-            "print('at_start', 'sklearn' in sys.modules)\n"
-            "registry.get_class('method', 'seds')\n"
-            "print('after_get_class', 'sklearn.mixture' in sys.modules)\n")
+            f"print('at_start', *[m in sys.modules for m in {absent!r}])\n"
+            f"registry.get_class('method', {method!r})\n"
+            f"print('after_get_class', *[m in sys.modules for m in {present!r}])\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["at_start", "False", "after_get_class", "True"], out.stdout
+    assert out.stdout.split() == (["at_start"] + ["False"] * len(absent)
+                                  + ["after_get_class"] + ["True"] * len(present)), out.stdout
     for name in ("seds", "clfdm", "lpvds"):
         assert "sklearn.mixture" in registry.get_class("method", name).preload
 

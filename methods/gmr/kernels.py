@@ -18,8 +18,8 @@ on :class:`~.mixture.StackedGMR` and ``_WSAQF``):
 The results agree with numpy's to rounding (a loop sums in another order than BLAS), not
 bit for bit (``tests/test_clfdm_kernels.py``). Non-finite states propagate as in numpy.
 
-Importing this module imports numba (through :func:`lfdbench.import_numba`, so the kernels
-share the harness's disk cache) and loads the kernels, compiled for their one signature
+Importing this module imports numba (through :func:`lfdbench.njit`, so the kernels share
+the harness's disk cache and compile options) and loads the kernels, compiled for their one signature
 (C-ordered float64 arrays), from that cache, or compiles them on an empty one. CLF-DM names
 it in its ``preload``: plugin discovery never imports it, a sweep worker does once before it
 forks its jobs.
@@ -31,19 +31,13 @@ import time
 
 import numpy as np
 
-from lfdbench import import_numba, numba_cache_folder
+from lfdbench import import_numba, njit, numba_cache_folder
 
 _start = time.perf_counter()
-numba = import_numba()
+NUMBA_VERSION = import_numba().__version__
 
-NUMBA_VERSION = numba.__version__
-
-def _jit(signature):
-    """Compiled for ``signature`` only, at import (loaded from the disk cache when there)."""
-    return numba.njit(signature, cache=True, nogil=True, fastmath=False, error_model="numpy")
-
-
-_inner = numba.njit(nogil=True, fastmath=False, error_model="numpy")
+# the per-point pieces are compiled into the two kernels that call them (which are cached)
+_inner = njit(cache=False)
 
 
 # -- per-point pieces (compiled into the two kernels) ------------------------------------
@@ -184,7 +178,7 @@ _ARGS = ("float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[
          "float64, float64, float64")
 
 
-@_jit(f"float64[:, ::1]({_ARGS})")
+@njit(f"float64[:, ::1]({_ARGS})")
 def predict(X, white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, scale, rho_code,
             rho0, kappa0, energy_scale):
     """The stabilised field at states ``X`` (N, n), shape (N, n).
@@ -216,7 +210,7 @@ def predict(X, white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, s
     return out
 
 
-@_jit(f"float64[:, :, ::1]({_ARGS})")
+@njit(f"float64[:, :, ::1]({_ARGS})")
 def jacobian(X, white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, scale, rho_code,
              rho0, kappa0, energy_scale):
     """Jacobians of :func:`predict` at states ``X`` (N, n), shape (N, n, n); same arguments.
