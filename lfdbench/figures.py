@@ -16,15 +16,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 
-def save_png(fig, path, *, dpi: int = 110, tight: bool = True, best_legends=()) -> Path:
-    """Write a matplotlib figure as PNG atomically (like every lfdbench output) and close it.
-
-    ``best_legends``: legends of ``fig`` made with ``loc="best"``. A tight save looks for
-    their best place five times (the layout pass, three bounding boxes, the drawing), each
-    scanning every artist of the axes: 0.4 s of a field plot with its streamlines. Given
-    them, the crop is computed without them (a legend inside its axes cannot widen it) and
-    only the drawing searches; the PNG is byte for byte the one a plain tight save writes.
-    """
+def save_png(fig, path, *, dpi: int = 110, tight: bool = True) -> Path:
+    """Write a matplotlib figure as PNG atomically (like every lfdbench output) and close it."""
     import io
 
     import matplotlib.pyplot as plt
@@ -32,44 +25,9 @@ def save_png(fig, path, *, dpi: int = 110, tight: bool = True, best_legends=()) 
     from .records import atomic_write_bytes
 
     buf = io.BytesIO()
-    bbox = "tight" if tight else None
-    if tight and best_legends:
-        bbox = _tight_bbox_without(fig, dpi, best_legends) or bbox
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches=bbox)
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
     plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())
-
-
-def _tight_bbox_without(fig, dpi: float, legends):
-    """The crop (inches) of ``savefig(bbox_inches="tight")``, found without placing the
-    ``loc="best"`` ``legends``; None if one could reach outside its axes (then it counts).
-
-    Each such legend is anchored inside its axes' box, so when it fits there it never
-    widens the crop and its place does not matter for it. Layout engines (which need
-    savefig's own layout pass) are left to savefig.
-    """
-    import matplotlib
-
-    if fig.get_layout_engine() is not None:
-        return None
-    fig.set_dpi(dpi)  # the layout savefig(dpi=...) sees
-    for legend in legends:
-        legend.set_loc(1)  # parked at a fixed place: no search during this layout pass
-    fig.draw_without_rendering()
-    renderer = fig.canvas.get_renderer()
-    fits = True
-    for legend in legends:
-        box, axes_box = legend.get_window_extent(renderer), legend.axes.bbox
-        fits &= box.width <= axes_box.width and box.height <= axes_box.height
-        legend.set_in_layout(False)
-    bbox = fig.get_tightbbox(renderer)
-    for legend in legends:
-        legend.set_in_layout(True)
-        legend.set_loc("best")  # savefig's drawing searches, once, where the original did
-    if not fits:
-        return None
-    pad = matplotlib.rcParams["savefig.pad_inches"]
-    return bbox.padded(pad, pad)
 
 
 def plot_field(model, demos: Sequence, path, *, layers: Callable | None = None,
@@ -130,8 +88,13 @@ def plot_field(model, demos: Sequence, path, *, layers: Callable | None = None,
     speed = np.hypot(U, W)
     # density 1: matplotlib integrates and draws each streamline in Python, and 1.2 cost 0.8x
     # more per figure (0.9 -> 0.74 s CPU for SEDS, 1.32 -> 1.05 s for CVF-P's) for no more insight
+    before = len(ax.patches)
     ax.streamplot(gx, gy, U, W, color=np.log1p(speed), cmap="Blues", density=1.0,
                   linewidth=0.8, arrowsize=0.8, zorder=2)
+    for arrow in ax.patches[before:]:
+        # each arrow spans half a streamline step; shrinking its ends by matplotlib's default
+        # 2 points clips that tiny path against two circles at every draw (0.3 s a figure)
+        arrow.shrinkA = arrow.shrinkB = 0.0
     for k, d in enumerate(demos):
         ax.plot(d.x[:, 0], d.x[:, 1], ":", color="k", lw=1.2, zorder=3,
                 label="demonstrations" if k == 0 else None)
@@ -144,9 +107,12 @@ def plot_field(model, demos: Sequence, path, *, layers: Callable | None = None,
     handles, labels = ax.get_legend_handles_labels()
     handles += [Patch(color=c) for c, _ in legend]
     labels += [text for _, text in legend]
-    legend_box = ax.legend(handles, labels, loc="best", fontsize=8)
+    # below the axes: it covers no streamline, and loc="best" would search every artist of
+    # the axes for a place at each of savefig's layout passes (0.25 s a figure)
+    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=2,
+              fontsize=8, frameon=False)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.set_title(title or (getattr(model, "name", "") or type(model).__name__), fontsize=10)
-    return save_png(fig, path, dpi=dpi, best_legends=[legend_box])
+    return save_png(fig, path, dpi=dpi)

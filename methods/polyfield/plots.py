@@ -50,7 +50,9 @@ def plot_field(model, demos: Sequence[Demonstration], path, **kwargs) -> Path:
         if radius > 0 and fitted:
             from scipy.spatial import cKDTree
 
-            dist, _ = cKDTree(np.vstack([p.dense(256) for p in fitted])).query(grid)
+            # only "within the radius" matters: a bounded query prunes the rest (inf there)
+            dist, _ = cKDTree(np.vstack([p.dense(256) for p in fitted])).query(
+                grid, distance_upper_bound=np.nextafter(radius, np.inf))
             ax.contourf(GX, GY, (dist.reshape(GX.shape) <= radius).astype(float),
                         levels=[0.5, 1.5], colors=["#f08c00"], zorder=1)
             legend.append(("#f08c00", f"empirical tube, radius {radius:.3g}"))
