@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from unittest import mock
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -236,6 +238,22 @@ def test_an_iteration_limited_solution_is_kept_only_if_it_certifies():
     assert model.fit_info_["solve"]["status"] == "optimal_inaccurate"
     assert cert["verified"] and cert["certified_rate"] >= 1.0
     assert model.choices()["rate_solved_for"].startswith("(1 + 0.05) tau")
+
+
+@pytest.mark.parametrize("cls", [VFP, CVFP])
+def test_jacobian_is_the_fields_derivative_and_reaches_the_integrator(cls, lin_demos):
+    """VF-P and CVF-P hand their polynomial's Jacobian to the stiff fallback (no finite
+    differences counted against its budget)."""
+    model = cls(degree=3).fit(lin_demos)
+    X = np.random.default_rng(5).normal(size=(6, 2)) * 3.0
+    h = 1e-6
+    fd = np.stack([(model.predict(X + h * e) - model.predict(X - h * e)) / (2 * h)
+                   for e in np.eye(2)], axis=2)
+    np.testing.assert_allclose(model.jacobian(X), fd, rtol=1e-6, atol=1e-6)
+    assert model.jacobian(X[0]).shape == (1, 2, 2)
+    with mock.patch("lfdbench.integrate.integrate_field", return_value=[]) as spy:
+        model.rollout(X[:1], np.linspace(0.0, 1.0, 5))
+    assert spy.call_args.kwargs["jac"] == model.jacobian
 
 
 def test_write_figures_draws_a_2d_field_only(lin_demos, lin_cvfp, tmp_path):

@@ -66,6 +66,9 @@ class PolynomialVectorField(Method):
     """
 
     contracting: ClassVar[bool] = False
+    #: VF-P's and CVF-P's: 2 hands the polynomial's Jacobian to the stiff fallback (BDF),
+    #: which used finite differences (counted toward its evaluation budget) in 1
+    version: ClassVar[str] = "2"
     #: where the constrained matrix is affine along each piece (SOS degree <= 1), impose it at
     #: the pieces' shared end points (:func:`.sos.build_vertex_program`), the same feasible set
     #: as the Dette-Studden form; False builds the Gram form anyway (benchmarks compare them).
@@ -421,6 +424,14 @@ class PolynomialVectorField(Method):
         X = np.atleast_2d(np.asarray(X, float))
         return self.field_(X)
 
+    def jacobian(self, X: np.ndarray) -> np.ndarray:
+        """Jacobians ``d f_a / d x_b``, ``(N, n_dims, n_dims)``, at states ``(N, n_dims)``:
+        the polynomial's own derivative, which the integrator's stiff fallback (BDF) uses
+        instead of finite differences."""
+        self._check_fitted()
+        X = np.atleast_2d(np.asarray(X, float))
+        return self.field_.jacobian(X)
+
     def polynomial(self) -> Polynomial:
         """The fitted field as a :class:`lfdbench.Polynomial` (``scale * C^T z(x / scale)``),
         which the integrator runs compiled."""
@@ -457,6 +468,8 @@ class PolynomialVectorField(Method):
                     "degree * path_degree + 1 nodes per piece (exact)",
             "ridge": "none (the paper's loss)" if not self.ridge else
             f"+ {self.ridge} * total duration * ||C||_F^2 (C in scaled units)",
+            "field_jacobian": "the polynomial's own derivative (jacobian()), for the "
+                              "integrator's stiff fallback instead of finite differences",
         }
         if self.contracting:
             out.update({
@@ -537,7 +550,6 @@ class VFP(PolynomialVectorField):
     name = "vfp"
     display_name = "VF-P"
     order = 4
-    version = "1"
     contracting = False
     param_constraints = dict(PATH_AND_FIELD_CONSTRAINTS)
 
@@ -609,7 +621,6 @@ class CVFP(PolynomialVectorField):
     name = "cvfp"
     display_name = "CVF-P"
     order = 3
-    version = "1"
     contracting = True
     param_constraints = {
         **PATH_AND_FIELD_CONSTRAINTS,

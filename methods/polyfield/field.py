@@ -87,9 +87,15 @@ class PolynomialField:
         n, d = self.n_dims, self.degree
         if d == 0:
             return np.zeros((len(X), n, n))
-        W = self._derivative_coef(self._full_coef(), d)  # (n_low, a, b)
+        W = self._jacobian_coef
         Z = all_monomials(np.asarray(X, float) / self.scale, d - 1)
-        return (Z @ W.reshape(len(W), n * n)).reshape(-1, n, n)
+        return (Z @ W).reshape(-1, n, n)
+
+    @cached_property
+    def _jacobian_coef(self) -> np.ndarray:
+        # once per field: the integrator's stiff fallback asks for Jacobians during a rollout
+        W = self._derivative_coef(self._full_coef(), self.degree)  # (n_low, a, b)
+        return W.reshape(len(W), self.n_dims * self.n_dims)
 
     def with_coef(self, coef: np.ndarray) -> "PolynomialField":
         return PolynomialField(self.exponents, np.asarray(coef, float), self.scale)
