@@ -2,6 +2,8 @@
 
 - :mod:`.mixture`: the Gaussian mixture regression both evaluate their field
   with (:class:`~.mixture.StackedGMR`), and small mixture helpers;
+- :mod:`.kernels`: both fields and their Jacobians as compiled (numba) kernels,
+  imported when a method runs (its ``preload``), never at plugin discovery;
 - :mod:`.seds`: SEDS (Khansari-Zadeh and Billard 2011), a mixture of linear
   systems fitted under stability constraints;
 - :mod:`.clfdm`: CLF-DM (Khansari-Zadeh and Billard 2014), a GMR field

@@ -53,7 +53,7 @@ from lfdbench import (Boolean, ConfigError, Demonstration, FitFailed, Interval,
                       InvalidDemonstrationError, Method, Options, resolve_seed, single_threaded,
                       validate_demos)
 
-from .mixture import StackedGMR
+from .mixture import StackedGMR, compiled_kernels, numba_version
 
 RHO_FORMS = ("code", "paper")
 
@@ -230,7 +230,7 @@ class CLFDM(Method):
         t0 = time.perf_counter()
         verify = self._verify(X)  # on the compiled field the rollouts use
         verify["seconds"] = time.perf_counter() - t0
-        kernels = _kernels()
+        kernels = compiled_kernels()
         field = {"kernel": f"{__package__}.kernels (numba)", "numba": kernels.NUMBA_VERSION,
                  "cache": kernels.CACHE_FOLDER,
                  # once per process: a sweep worker's import, inherited by its forked jobs
@@ -367,7 +367,7 @@ class CLFDM(Method):
         ndarray, shape (n_points, n_dims)
         """
         X = self._states(X)
-        kernels = _kernels()
+        kernels = compiled_kernels()
         return kernels.predict(kernels.as_states(X), *self._field_args())
 
     def _numpy_predict(self, X: np.ndarray) -> np.ndarray:
@@ -386,7 +386,7 @@ class CLFDM(Method):
         per fit into the kernels' layout, and not pickled) and the rho parameters."""
         cached = self.__dict__.get("_kernel_args")
         if cached is None or cached[0] is not self.gmr_ or cached[1] is not self.energy_:
-            arrays = _kernels().field_arrays(self.gmr_, self.energy_)
+            arrays = compiled_kernels().field_arrays(self.gmr_, self.energy_)
             cached = self._kernel_args = (self.gmr_, self.energy_, arrays)
         return (*cached[2], self.rho_form == "code", float(self.rho0), float(self.kappa0),
                 float(self.energy_scale_))
@@ -423,7 +423,7 @@ class CLFDM(Method):
         ndarray, shape (n_points, n_dims, n_dims)
         """
         X = self._states(X)
-        kernels = _kernels()
+        kernels = compiled_kernels()
         return kernels.jacobian(kernels.as_states(X), *self._field_args())
 
     def _numpy_jacobian(self, X: np.ndarray) -> np.ndarray:
@@ -475,7 +475,7 @@ class CLFDM(Method):
                                  "same field)",
             "field_evaluation": "predict and jacobian by compiled numba kernels (one loop per "
                                 "point, methods/gmr/kernels.py), the numpy formulas to rounding "
-                                f"(numba {_numba_version()})",
+                                f"(numba {numba_version()})",
             "objective": "mean over samples of (1+w)/2 sign(psi) psi^2 + (1-w)/2 psi^2, "
                          "psi = cos(grad V, xdot) (paper's form; the code sums, same optimum)",
             "samples_dropped": "samples with xdot = 0 or x = 0 (psi undefined; the code scores "
@@ -497,28 +497,6 @@ class CLFDM(Method):
                                       "rho0=1, kappa0=0.1: the original demo_CLFDM_Learning; "
                                       "K=10: the Python port's LASA setting (the paper gives none)",
         }
-
-
-def _numba_version() -> str:
-    """numba's installed version, looked up without importing it."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("numba")
-    except PackageNotFoundError:
-        return "not installed"
-
-
-_KERNELS: list = []  # the compiled-field module, imported on first use (it imports numba)
-
-
-def _kernels():
-    """:mod:`.kernels`, imported once (``preload`` has a sweep worker import it first)."""
-    if not _KERNELS:
-        from . import kernels
-
-        _KERNELS.append(kernels)
-    return _KERNELS[0]
 
 
 class _WSAQF:

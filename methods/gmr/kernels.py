@@ -1,10 +1,13 @@
-"""CLF-DM's stabilised field and its Jacobian as compiled (numba) kernels.
+"""The GMR fields of SEDS and CLF-DM and their Jacobians as compiled (numba) kernels.
 
-An ODE solver calls :meth:`CLFDM.predict <lfdbench.methods.gmr.CLFDM.predict>` on one to a
-few points at a time, a hundred thousand times per LASA shape; in numpy each call pays
-~0.1 ms of dispatch for arrays of a few numbers. These kernels compute, point by point, the
-same formulas as the numpy reference (``CLFDM._numpy_predict`` / ``_numpy_jacobian``, built
-on :class:`~.mixture.StackedGMR` and ``_WSAQF``):
+An ODE solver calls :meth:`CLFDM.predict <lfdbench.methods.gmr.CLFDM.predict>` (or SEDS's)
+on one to a few points at a time, thousands to a hundred thousand times per LASA shape; in
+numpy each call pays 0.02-0.1 ms of dispatch for arrays of a few numbers. These kernels
+compute, point by point, the same formulas as the numpy references (:class:`~.mixture.StackedGMR`
+for SEDS's plain GMR field, :func:`gmr_predict` / :func:`gmr_jacobian`;
+``CLFDM._numpy_predict`` / ``_numpy_jacobian``, built on it and ``_WSAQF``, for CLF-DM's
+corrected one, :func:`predict` / :func:`jacobian`). Both pairs call the same per-point GMR
+pieces, so its formula is written once:
 
 - the GMR base field ``f(x) = sum_k h_k(x) (A_k x + b_k)``, responsibilities from
   log-densities shifted by their maximum over the components (a NaN among them gives NaN,
@@ -16,13 +19,14 @@ on :class:`~.mixture.StackedGMR` and ``_WSAQF``):
   values, and the Jacobian of the corrected field.
 
 The results agree with numpy's to rounding (a loop sums in another order than BLAS), not
-bit for bit (``tests/test_clfdm_kernels.py``). Non-finite states propagate as in numpy.
+bit for bit (``tests/test_clfdm_kernels.py``, ``tests/test_seds_kernels.py``). Non-finite
+states propagate as in numpy.
 
 Importing this module imports numba (through :func:`lfdbench.njit`, so the kernels share
-the harness's disk cache and compile options) and loads the kernels, compiled for their one signature
-(C-ordered float64 arrays), from that cache, or compiles them on an empty one. CLF-DM names
-it in its ``preload``: plugin discovery never imports it, a sweep worker does once before it
-forks its jobs.
+the harness's disk cache and compile options) and loads the kernels, compiled for their one
+signature (C-ordered float64 arrays), from that cache, or compiles them on an empty one.
+SEDS and CLF-DM name it in their ``preload``: plugin discovery never imports it, a sweep
+worker does once before it forks its jobs.
 """
 
 from __future__ import annotations
@@ -173,9 +177,50 @@ def _excess(x, g, F, rho_code, rho0, kappa0, energy_scale):
 
 
 # -- the kernels ----------------------------------------------------------------------------
-_ARGS = ("float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[:, ::1], "
-         "float64[::1], float64[:, :, ::1], float64[:, ::1], float64[::1], float64, boolean, "
+# the states, then StackedGMR's white_w, white_b, log_const, gain_w, offset
+_GMR_ARGS = ("float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[:, ::1], "
+             "float64[::1]")
+# then the WSAQF's mats, Pmu, priors, scale, and CLF-DM's rho parameters
+_ARGS = (f"{_GMR_ARGS}, float64[:, :, ::1], float64[:, ::1], float64[::1], float64, boolean, "
          "float64, float64, float64")
+
+
+@njit(f"float64[:, ::1]({_GMR_ARGS})")
+def gmr_predict(X, white_w, white_b, log_const, gain_w, offset):
+    """The GMR field ``sum_k h_k(x) (A_k x + b_k)`` at states ``X`` (N, n), shape (N, n)
+    (:meth:`.mixture.StackedGMR.__call__`; SEDS's field).
+
+    ``white_w, white_b, log_const, gain_w, offset``: :class:`~.mixture.StackedGMR`'s stacked
+    arrays (:func:`gmr_arrays`).
+    """
+    N, n = X.shape
+    K = log_const.shape[0]
+    out = np.empty((N, n))
+    resp = np.empty(K)
+    white = np.empty((K, n))
+    local = np.empty((K, n))
+    for p in range(N):
+        _gmr_point(X[p], white_w, white_b, log_const, gain_w, offset, resp, white, local, out[p])
+    return out
+
+
+@njit(f"float64[:, :, ::1]({_GMR_ARGS})")
+def gmr_jacobian(X, white_w, white_b, log_const, gain_w, offset):
+    """Jacobians of :func:`gmr_predict` at states ``X`` (N, n), shape (N, n, n)
+    (:meth:`.mixture.StackedGMR.jacobian`); same arguments."""
+    N, n = X.shape
+    K = log_const.shape[0]
+    out = np.empty((N, n, n))
+    resp = np.empty(K)
+    white = np.empty((K, n))
+    local = np.empty((K, n))
+    grad_log = np.empty((K, n))
+    mean = np.empty(n)
+    F = np.empty(n)
+    for p in range(N):
+        _gmr_point(X[p], white_w, white_b, log_const, gain_w, offset, resp, white, local, F)
+        _gmr_jacobian_point(white_w, gain_w, resp, white, local, grad_log, mean, out[p])
+    return out
 
 
 @njit(f"float64[:, ::1]({_ARGS})")
@@ -284,15 +329,23 @@ LOAD_SECONDS = time.perf_counter() - _start
 CACHE_FOLDER = str(numba_cache_folder())
 
 
-def field_arrays(gmr, energy) -> tuple:
-    """The kernels' array arguments from a :class:`~.mixture.StackedGMR` and a ``_WSAQF``,
-    as C-ordered float64 copies (the one layout the kernels are compiled for)."""
-    def c(a):
-        return np.array(a, dtype=np.float64, order="C")  # a copy: writeable, contiguous
+def _c(a) -> np.ndarray:
+    """A C-ordered float64 copy (writeable, contiguous: the one layout the kernels take)."""
+    return np.array(a, dtype=np.float64, order="C")
 
-    return (c(gmr.white_w), c(gmr.white_b), c(gmr.log_const), c(gmr.gain_w), c(gmr.offset),
-            c(energy.mats), c(energy.Pmu).reshape(len(energy.mats) - 1, energy.n_dims),
-            c(energy.priors), float(energy.scale))
+
+def gmr_arrays(gmr) -> tuple:
+    """:func:`gmr_predict`'s and :func:`gmr_jacobian`'s array arguments from a
+    :class:`~.mixture.StackedGMR`: ``white_w, white_b, log_const, gain_w, offset``."""
+    return _c(gmr.white_w), _c(gmr.white_b), _c(gmr.log_const), _c(gmr.gain_w), _c(gmr.offset)
+
+
+def field_arrays(gmr, energy) -> tuple:
+    """:func:`predict`'s and :func:`jacobian`'s array arguments from a
+    :class:`~.mixture.StackedGMR` and a ``_WSAQF``: :func:`gmr_arrays`, then the WSAQF's."""
+    return (*gmr_arrays(gmr), _c(energy.mats),
+            _c(energy.Pmu).reshape(len(energy.mats) - 1, energy.n_dims), _c(energy.priors),
+            float(energy.scale))
 
 
 def as_states(X: np.ndarray) -> np.ndarray:

@@ -22,7 +22,9 @@ on a handful of points, so the per-call overhead matters: the factorisations
 are done once per model, and the components are stacked so that one matrix
 product serves them all (~15 us a call). The row-wise logsumexp here (used by
 SEDS's objective) avoids the ~0.1 ms dispatch cost of
-``scipy.special.logsumexp`` on tiny arrays.
+``scipy.special.logsumexp`` on tiny arrays. Inside an ODE solver SEDS and CLF-DM evaluate
+the same formulas by compiled kernels instead (:mod:`.kernels`, reached by
+:func:`compiled_kernels`); :class:`StackedGMR` stays their reference (and fits' evaluator).
 """
 
 from __future__ import annotations
@@ -157,3 +159,26 @@ class StackedGMR:
         grad_log -= np.einsum("nk,nki->ni", resp, grad_log)[:, None, :]
         return (np.einsum("nk,kij->nij", resp, gains)
                 + np.einsum("nk,nki,nkj->nij", resp, local, grad_log))
+
+
+_KERNELS: list = []  # the compiled-field module, imported on first use (it imports numba)
+
+
+def compiled_kernels():
+    """:mod:`.kernels`, imported once (SEDS's and CLF-DM's ``preload`` has a sweep worker
+    import it before it forks its jobs)."""
+    if not _KERNELS:
+        from . import kernels
+
+        _KERNELS.append(kernels)
+    return _KERNELS[0]
+
+
+def numba_version() -> str:
+    """numba's installed version, looked up without importing it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("numba")
+    except PackageNotFoundError:
+        return "not installed"
