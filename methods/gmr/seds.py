@@ -53,6 +53,12 @@ difference can be measured.
 Positions and velocities are each scaled by one number (their RMS norm)
 before the optimisation; an isotropic scale per block maps ``A_k`` to
 ``(s_v / s_x) A_k`` and so keeps ``A_k + A_k^T < 0`` exactly.
+
+The fitted field and its Jacobian are evaluated by compiled kernels (:mod:`.kernels`,
+numba, the GMR pieces CLF-DM's field uses too): an ODE solver calls them on one to a few
+points at a time, where numpy's per-call dispatch dominated. ``_numpy_predict`` and
+``_numpy_jacobian`` (:class:`.mixture.StackedGMR`) are the same formulas in numpy, the
+kernels' reference in the tests.
 """
 
 from __future__ import annotations
@@ -68,7 +74,7 @@ from scipy.special import softmax
 from lfdbench import (Demonstration, FitFailed, Interval, InvalidDemonstrationError, Method,
                       Options, resolve_seed, single_threaded, validate_demos)
 
-from .mixture import StackedGMR, logsumexp_rows
+from .mixture import StackedGMR, compiled_kernels, logsumexp_rows, numba_version
 
 OBJECTIVES = ("mse", "likelihood")
 STABILITY = ("constraints", "parametrization")
@@ -114,9 +120,11 @@ class SEDS(Method):
 
     name = "seds"
     display_name = "SEDS"
-    preload = ("sklearn.mixture",)  # imported when the method runs, not at discovery
+    # imported when the method runs, not at discovery: scikit-learn's EM, and the compiled
+    # field (numba and its kernels, loaded once per sweep worker before it forks its jobs)
+    preload = ("sklearn.mixture", f"{__package__}.kernels")
     order = 1
-    version = "1"
+    version = "2"  # 2: the field compiled (kernels.py); same formulas, rounding-level differences
     reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning Stable Nonlinear Dynamical "
                  "Systems With Gaussian Mixture Models', IEEE Transactions on Robotics "
                  "27(5):943-957, 2011")
@@ -208,6 +216,7 @@ class SEDS(Method):
     def _fit(self, demos: Sequence[Demonstration]) -> "SEDS":
         start = time.perf_counter()
         self.validate_params()
+        self.__dict__.pop("_kernel_args", None)
         demos = validate_demos(demos)
         X, Xd = self._training_data(demos)
         n_samples, d = X.shape
@@ -267,9 +276,14 @@ class SEDS(Method):
 
         self._store_model(theta, layout, eps, margin, scale_x, scale_v, cond_cov0)
         check = self._verify(layout, margin, scale_x, scale_v)
+        kernels = compiled_kernels()
+        field = {"kernel": f"{__package__}.kernels (numba)", "numba": kernels.NUMBA_VERSION,
+                 "cache": kernels.CACHE_FOLDER,
+                 # once per process: a sweep worker's import, inherited by its forked jobs
+                 "load_s": kernels.LOAD_SECONDS}
         self.fit_info_ = {"n_samples": int(n_samples), "n_components": K,
                           "scale_x": scale_x, "scale_v": scale_v, "init": init_info,
-                          "optimizer": opt_info, "constraints": check,
+                          "optimizer": opt_info, "constraints": check, "field": field,
                           "seconds": time.perf_counter() - start}
         if not check["satisfied"]:
             info = dict(self.fit_info_)
@@ -369,22 +383,71 @@ class SEDS(Method):
 
     # -- the field ------------------------------------------------------------------------
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """GMR velocity ``sum_k h_k(x) A_k x``.
+        """GMR velocity ``sum_k h_k(x) A_k x``, by the compiled kernel
+        (:func:`.kernels.gmr_predict`; :meth:`_numpy_predict` is the same in numpy).
 
-        Evaluated by the regression CLF-DM uses too (:class:`.mixture.StackedGMR`,
-        built from the ``A_k`` with ``b_k = 0``: exactly 0 at the origin).
+        The regression CLF-DM uses too (:class:`.mixture.StackedGMR`, built from the
+        ``A_k`` with ``b_k = 0``: exactly 0 at the origin).
 
         Parameters
         ----------
-        X : ndarray, shape (n_points, n_dims)
+        X : ndarray, shape (n_points, n_dims) or (n_dims,)
 
         Returns
         -------
         ndarray, shape (n_points, n_dims)
         """
+        X = self._states(X)
+        kernels = compiled_kernels()
+        return kernels.gmr_predict(kernels.as_states(X), *self._field_args())
+
+    def jacobian(self, X: np.ndarray) -> np.ndarray:
+        """Jacobians of :meth:`predict`, shape ``(n_points, n_dims, n_dims)``: ``sum_k h_k A_k
+        + sum_k A_k x (grad h_k)^T`` (:meth:`.mixture.StackedGMR.jacobian`). The harness
+        integrator's implicit fallback uses it instead of finite differences. Computed by the
+        compiled kernel (:func:`.kernels.gmr_jacobian`; :meth:`_numpy_jacobian` in numpy).
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_points, n_dims) or (n_dims,)
+
+        Returns
+        -------
+        ndarray, shape (n_points, n_dims, n_dims)
+        """
+        X = self._states(X)
+        kernels = compiled_kernels()
+        return kernels.gmr_jacobian(kernels.as_states(X), *self._field_args())
+
+    def _numpy_predict(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`predict` in numpy (the reference the kernel is tested against)."""
+        return self.gmr_(self._states(X))
+
+    def _numpy_jacobian(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`jacobian` in numpy (the reference the kernel is tested against)."""
+        return self.gmr_.jacobian(self._states(X))
+
+    def _states(self, X: np.ndarray) -> np.ndarray:
+        """``X`` as float states of the fitted dimension, shape (n_points, n_dims) (one
+        state of shape (n_dims,) becomes one row)."""
         self._check_fitted()
         X = np.atleast_2d(np.asarray(X, float))
-        return self.gmr_(X)
+        if X.ndim != 2 or X.shape[1] != self.gmr_.n_dims:
+            raise ValueError(f"X must have shape (n_points, {self.gmr_.n_dims}), got {X.shape}")
+        return X
+
+    def _field_args(self) -> tuple:
+        """The compiled kernels' arguments after the states: the fitted GMR's arrays (copied
+        once per fit into the kernels' layout, and not pickled)."""
+        cached = self.__dict__.get("_kernel_args")
+        if cached is None or cached[0] is not self.gmr_:
+            cached = self._kernel_args = (self.gmr_, compiled_kernels().gmr_arrays(self.gmr_))
+        return cached[1]
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_kernel_args", None)  # derived from gmr_, rebuilt on first use
+        return state
 
     def choices(self) -> dict:
         return {
@@ -415,7 +478,10 @@ class SEDS(Method):
                           f"scipy L-BFGS-B, analytic gradients, maxiter {self.max_iter}, "
                           f"ftol=gtol={self.tol}"),
             "tol_mat_bias": self.tol_mat_bias,
-            "prediction": "GMR x' = sum_k h_k(x) A_k x, responsibilities by logsumexp",
+            "prediction": "GMR x' = sum_k h_k(x) A_k x, responsibilities from log-densities "
+                          "shifted by their maximum; predict and jacobian by compiled numba "
+                          "kernels (one loop per point, methods/gmr/kernels.py), the numpy "
+                          f"formulas to rounding (numba {numba_version()})",
         }
 
 
