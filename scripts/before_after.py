@@ -1,11 +1,13 @@
 """Which metrics changed between two result folders.
 
-    python scripts/before_after.py OLD_DIR NEW_DIR [--title TEXT]
+    python scripts/before_after.py OLD_DIR NEW_DIR [--title TEXT] [--ignore-param NAME ...]
 
 Reads every ``run.json`` under both folders, pairs runs by (method name, method
 params, task name and params without the version, seed) and prints a markdown table of
 every metric whose value changed by more than a relative 1e-6 (old, new, relative
 change), then counts of unchanged metrics and of runs found in only one folder.
+``--ignore-param NAME`` leaves the method parameter NAME out of the pairing (a parameter
+added to a method after the old records were made, whose default does not change them).
 Wall-clock timings (TrainingTime, IntegrationSpeed) are not compared: they change with
 every run. Standalone: json and pandas only.
 """
@@ -20,12 +22,13 @@ from pathlib import Path
 import pandas as pd
 
 
-def _key(rec: dict) -> str:
+def _key(rec: dict, ignore: tuple[str, ...] = ()) -> str:
     task = dict(rec.get("task") or {})
     params = dict(task.get("params") or {})
     params.pop("version", None)
     method = rec.get("method") or {}
-    return json.dumps([method.get("name"), method.get("params") or {}, task.get("name"), params,
+    method_params = {k: v for k, v in (method.get("params") or {}).items() if k not in ignore}
+    return json.dumps([method.get("name"), method_params, task.get("name"), params,
                        rec.get("seed")],
                       sort_keys=True, default=str)
 
@@ -35,7 +38,7 @@ def _label(rec: dict) -> str:
     return f"{(rec.get('method') or {}).get('name')} / {task.get('id')} / seed {rec.get('seed')}"
 
 
-def load(folder) -> dict[str, dict]:
+def load(folder, ignore: tuple[str, ...] = ()) -> dict[str, dict]:
     """Run records under ``folder`` keyed by their pairing key (later files win a tie)."""
     runs = {}
     for path in sorted(Path(folder).rglob("run.json")):
@@ -44,7 +47,7 @@ def load(folder) -> dict[str, dict]:
         except (OSError, ValueError):
             continue
         if isinstance(rec, dict) and isinstance(rec.get("metrics"), dict):
-            runs[_key(rec)] = rec
+            runs[_key(rec, ignore)] = rec
     return runs
 
 
@@ -66,10 +69,10 @@ def _relative(a, b):
 TIMINGS = ("TrainingTime", "IntegrationSpeed")
 
 
-def compare(old_dir, new_dir, rtol: float = 1e-6,
-            skip: tuple[str, ...] = TIMINGS) -> tuple[pd.DataFrame, dict]:
+def compare(old_dir, new_dir, rtol: float = 1e-6, skip: tuple[str, ...] = TIMINGS,
+            ignore: tuple[str, ...] = ()) -> tuple[pd.DataFrame, dict]:
     """Changed metrics as a table, and counts (unchanged, paired runs, unpaired)."""
-    old, new = load(old_dir), load(new_dir)
+    old, new = load(old_dir, ignore), load(new_dir, ignore)
     rows, unchanged = [], 0
     for key in sorted(set(old) & set(new)):
         mo, mn = old[key]["metrics"], new[key]["metrics"]
@@ -107,12 +110,18 @@ def main(argv=None) -> int:
         i = argv.index("--title")
         title = argv[i + 1]
         del argv[i:i + 2]
+    ignore = []
+    while "--ignore-param" in argv:
+        i = argv.index("--ignore-param")
+        ignore.append(argv[i + 1])
+        del argv[i:i + 2]
     if len(argv) != 2:
         print(__doc__.strip(), file=sys.stderr)
         return 2
-    text = to_markdown(*compare(*argv))
+    text = to_markdown(*compare(*argv, ignore=tuple(ignore)))
     if title:
-        text = (f"# {title}\n\nMade by `python scripts/before_after.py {argv[0]} {argv[1]}`: every "
+        flags = "".join(f" --ignore-param {name}" for name in ignore)
+        text = (f"# {title}\n\nMade by `python scripts/before_after.py {argv[0]} {argv[1]}{flags}`: every "
                 "metric that moved by more than a relative 1e-6 between the two sets of run "
                 "records (timings not compared).\n\n" + text)
     print(text)

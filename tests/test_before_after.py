@@ -51,3 +51,20 @@ def test_pairs_runs_across_task_versions_and_lists_changed_metrics(tmp_path, cap
     assert out.startswith("| run | metric | old | new | relative change |")
     assert "| vfp / lasa/Angle-v2 / seed 0 | TestVelocityError | 453.97 | 446.71 | -1.599% |" in out
     assert "unchanged: 2, changed: 3" in out
+
+
+def test_ignore_param_pairs_runs_across_a_parameter_added_later(tmp_path, capsys):
+    old, new = tmp_path / "old", tmp_path / "new"
+    shape = {"shape": "Angle"}
+    _write(old, "a", {"name": "cvfp", "params": {"tau": 1.0}}, "lasa/Angle-v2", shape, 0,
+           {"GridDTWD": 2.0})
+    _write(new, "a", {"name": "cvfp", "params": {"tau": 1.0, "tube_radius": None}},
+           "lasa/Angle-v2", shape, 0, {"GridDTWD": 3.0})
+    mod = _script()
+    assert mod.compare(old, new)[1]["paired runs"] == 0
+    table, counts = mod.compare(old, new, ignore=("tube_radius",))
+    assert counts["paired runs"] == 1 and table["new"].tolist() == [3.0]
+    assert mod.main([str(old), str(new), "--ignore-param", "tube_radius", "--title", "T"]) == 0
+    out = capsys.readouterr().out
+    assert f"before_after.py {old} {new} --ignore-param tube_radius`" in out
+    assert "paired runs: 1" in out
