@@ -87,7 +87,9 @@ class DMP(Method):
     name = "dmp"
     display_name = "DMP"
     order = 0
-    version = "1"
+    version = "2"  # 2: DOP853 and the rhs compiled (_dmp_kernels.py); scipy's to rounding
+    # numba and the compiled integration, loaded once per sweep worker before it forks its jobs
+    preload = (f"{__package__}._dmp_kernels",)
     time_indexed = True
     reference = ("A. J. Ijspeert, J. Nakanishi, H. Hoffmann, P. Pastor, S. Schaal, "
                  "'Dynamical Movement Primitives: Learning Attractor Models for Motor "
@@ -287,8 +289,11 @@ class DMP(Method):
         with ``h`` the unforced response to ``y(0) - g = 1, y'(0) = 0`` and
         ``p_j`` the response of dimension j to the unit-amplitude forcing
         term from rest. Both are integrated once per call (DOP853 with this
-        method's ``rtol``/``atol``; the harness ``integrator`` settings are
-        for fields and do not apply). The phase is the exact
+        method's ``rtol``/``atol``, compiled: :func:`._dmp_kernels.dop853`
+        does what ``scipy.integrate.solve_ivp(method="DOP853", t_eval=t)``
+        does, to rounding, the step sizes amplified by the error estimate's
+        cancellation; the harness ``integrator`` settings are for fields and
+        do not apply). The phase is the exact
         ``s(t) = exp(-alpha_s t / tau)``; past ``tau`` it keeps decaying, the
         forcing term vanishes and the system converges to ``g``. Each start
         begins at rest.
@@ -336,18 +341,73 @@ class DMP(Method):
                                                     bound=bound))
         return trajectories
 
+    def _integrate_responses(self, rel: np.ndarray, rhs):
+        """:meth:`_unit_responses` by scipy's ``solve_ivp`` DOP853 on ``rhs(t, state)``
+        (:meth:`_rhs`, or the numpy reference :meth:`_numpy_rhs`): the code before, which
+        the tests and ``benchmarks/bench_dmp_rollout.py`` compare with."""
+        m = 1 + self.n_dims_  # positions [h, p_1..p_n], then velocity states z = tau y'
+        state0 = np.zeros(2 * m)
+        state0[0] = 1.0
+        sol = solve_ivp(rhs, (0.0, float(rel[-1])), state0, method="DOP853", t_eval=rel,
+                        rtol=self.rtol, atol=self.atol)
+        if sol.status < 0 or sol.y.shape[1] != len(rel):
+            return None
+        Y, tau = sol.y, self.tau_
+        return Y[0], Y[m] / tau, Y[1:m].T, Y[m + 1:].T / tau
+
     def _unit_responses(self, rel: np.ndarray):
-        """The start-independent responses ``h, h', p, p'`` at times ``rel`` (from 0).
+        """The start-independent responses ``h, h', p, p'`` at times ``rel`` (from 0), by the
+        compiled DOP853 (:func:`._dmp_kernels.dop853`: scipy's algorithm and tableau, the
+        rhs inlined).
+
+        Parameters
+        ----------
+        rel : ndarray, shape (n_steps,)
+            Strictly increasing times from 0.
 
         Returns
         -------
         tuple ``(h (n_steps,), h' (n_steps,), p (n_steps, n_dims), p' (n_steps, n_dims))``,
-        or None if the integration failed.
+        or None where the step size underflows (scipy's ``TOO_SMALL_STEP``) or is NaN (a
+        NaN rhs, where scipy's loop would never end).
         """
+        kernels = _kernels()
         alpha_z, beta_z, alpha_s = self._constants()
-        tau, n = self.tau_, self.n_dims_
+        m = 1 + self.n_dims_
+        state0 = np.zeros(2 * m)
+        state0[0] = 1.0
+        rtol, atol = float(self.rtol), float(self.atol)
+        rel = np.ascontiguousarray(rel, dtype=np.float64)
+        h_abs = kernels.initial_step(self._rhs(), 0.0, state0, float(rel[-1]), rtol, atol)
+        Y, filled, _ = kernels.dop853(rel, state0, h_abs, rtol, atol, alpha_z, beta_z, alpha_s,
+                                      float(self.tau_), *self._kernel_arrays(), *_tableau())
+        if filled < len(rel):
+            return None
+        tau = self.tau_
+        return Y[0], Y[m] / tau, Y[1:m].T, Y[m + 1:].T / tau
 
-        m = 1 + n  # positions [h, p_1..p_n], then velocity states z = tau y'
+    def _kernel_arrays(self) -> tuple:
+        """centres, widths and weights in the kernels' layout (C-ordered float64)."""
+        return tuple(np.ascontiguousarray(a, dtype=np.float64)
+                     for a in (self.centers_, self.widths_, self.weights_))
+
+    def _rhs(self):
+        """The transformation system's ``rhs(t, state)`` on the compiled kernel
+        (:func:`._dmp_kernels.rhs`); :meth:`_numpy_rhs` is the same in numpy."""
+        alpha_z, beta_z, alpha_s = self._constants()
+        kernel = _kernels().rhs
+        tau = float(self.tau_)
+        centers, widths, weights = self._kernel_arrays()
+
+        def rhs(time_, state):
+            return kernel(time_, state, alpha_z, beta_z, alpha_s, tau, centers, widths, weights)
+
+        return rhs
+
+    def _numpy_rhs(self):
+        """:meth:`_rhs` in numpy (the reference the kernel is tested against)."""
+        alpha_z, beta_z, alpha_s = self._constants()
+        tau, m = self.tau_, 1 + self.n_dims_
         centers, widths, weights = self.centers_, self.widths_, self.weights_
 
         def rhs(time_, state):
@@ -361,14 +421,7 @@ class DMP(Method):
             out[m:] = acc / tau
             return out
 
-        state0 = np.zeros(2 * m)
-        state0[0] = 1.0
-        sol = solve_ivp(rhs, (0.0, float(rel[-1])), state0, method="DOP853", t_eval=rel,
-                        rtol=self.rtol, atol=self.atol)
-        if sol.status < 0 or sol.y.shape[1] != len(rel):
-            return None
-        Y = sol.y
-        return Y[0], Y[m] / tau, Y[1:m].T, Y[m + 1:].T / tau
+        return rhs
 
     def choices(self) -> dict:
         alpha_z, beta_z, alpha_s = self._constants()
@@ -397,7 +450,40 @@ class DMP(Method):
                                   "(second-order finite differences)",
             "initial_velocity": "zero (each rollout starts at rest)",
             "integrator": f"exact superposition of two start-independent responses, each by "
-                          f"scipy solve_ivp DOP853 (rtol={self.rtol}, atol={self.atol} per unit "
-                          "offset/amplitude); phase solved exactly",
+                          f"DOP853 (rtol={self.rtol}, atol={self.atol} per unit "
+                          "offset/amplitude): scipy's DOP853 algorithm (solve_ivp with t_eval: "
+                          "its tableau, initial step, error norm, step control and dense "
+                          "output) compiled with the rhs (numba "
+                          f"{_numba_version()}, methods/_dmp_kernels.py; scipy's result to "
+                          "rounding, within scipy's own error where a step decision at the "
+                          "tolerance flips); phase solved exactly",
             "predict": "raises NotImplementedError (no state-feedback field)",
         }
+
+
+def _numba_version() -> str:
+    """numba's installed version, looked up without importing it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("numba")
+    except PackageNotFoundError:
+        return "not installed"
+
+
+_KERNELS: list = []  # the compiled module and scipy's DOP853 tableau, on first use
+
+
+def _kernels():
+    """:mod:`._dmp_kernels`, imported once (``preload`` has a sweep worker import it first)."""
+    if not _KERNELS:
+        from . import _dmp_kernels
+
+        _KERNELS.extend((_dmp_kernels, _dmp_kernels.tableau()))
+    return _KERNELS[0]
+
+
+def _tableau() -> tuple:
+    """``scipy.integrate.DOP853``'s coefficients in the kernel's layout, read once."""
+    _kernels()
+    return _KERNELS[1]

@@ -304,13 +304,16 @@ def test_third_party_method_and_task_sweep_beside_builtins(toy_plugin, toy_task,
     # CLF-DM's compiled field (its kernels module imports numba) comes the same way
     ("clfdm", ("sklearn", "numba", "lfdbench.methods.gmr.kernels"),
      ("sklearn.mixture", "numba", "lfdbench.methods.gmr.kernels")),
+    # and DMP's compiled rhs
+    ("dmp", ("numba", "lfdbench.methods._dmp_kernels"),
+     ("numba", "lfdbench.methods._dmp_kernels")),
 ])
 def test_preload_modules_stay_out_of_a_process_start_and_come_with_get_class(method, absent,
                                                                           present):
-    """A plugin's ``preload`` (scikit-learn for SEDS, CLF-DM and LPV-DS; CLF-DM's kernels) is
-    not imported by discovering every plugin (what ``lfdbench list`` and the configs need),
-    and is by ``get_class``, which resolves a plugin for a job (a sweep worker then holds it
-    for its forked jobs)."""
+    """A plugin's ``preload`` (scikit-learn for SEDS, CLF-DM and LPV-DS; CLF-DM's kernels;
+    DMP's compiled rhs) is not imported by discovering every plugin (what ``lfdbench list``
+    and the configs need), and is by ``get_class``, which resolves a plugin for a job (a
+    sweep worker then holds it for its forked jobs)."""
     code = ("import sys\nfrom lfdbench import registry\n"
             "registry.loadable('method'); registry.loadable('task')\n"
             f"print('at_start', *[m in sys.modules for m in {absent!r}])\n"
