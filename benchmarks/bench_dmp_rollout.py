@@ -3,7 +3,7 @@
 ``DMP.rollout`` superposes two start-independent unit responses integrated by DOP853. Before,
 scipy's ``solve_ivp`` integrated them on a numpy rhs (``DMP._numpy_rhs``, kept as the
 reference). Now an own compiled implementation of scipy's DOP853 with the rhs inlined
-(``methods/_dmp_kernels.py``) does. In one process, this script:
+(``methods/dmp/kernels.py``) does. In one process, this script:
 
 1. times one rhs call, numpy and the compiled kernel through its Python closure (CPU
    microseconds, medians of ``--repeats`` blocks of 2,000 calls, interleaved), and one
@@ -218,7 +218,7 @@ def to_markdown(data: dict) -> str:
         "`DMP.rollout` superposes two start-independent unit responses integrated by DOP853 "
         "(rtol = atol = 1e-8, unchanged). Before: scipy's `solve_ivp` on a numpy rhs "
         "(`DMP._numpy_rhs`, kept as the tests' reference), once per rollout call. Now: an own "
-        "compiled implementation of scipy's DOP853 (`methods/_dmp_kernels.py`: scipy's "
+        "compiled implementation of scipy's DOP853 (`methods/dmp/kernels.py`: scipy's "
         "tableau, initial step, error norm, step control, dense output at the output times) "
         "with the rhs inlined. `tests/test_dmp_kernels.py` checks the rhs against numpy "
         "(1e-12) and the integration against scipy's. A cache of responses for identical "

@@ -18,8 +18,8 @@ the submodules behind it are the harness's own and may change.
   :func:`atomic_write_json`, :func:`atomic_write_npz`;
 - :func:`single_threaded` (BLAS/OpenMP on one thread inside a block);
 - :func:`import_numba` (numba with the harness's disk cache of compiled kernels,
-  :func:`numba_cache_folder`) and :func:`njit` (with the harness's compile options), for a
-  plugin that compiles its own;
+  :func:`numba_cache_folder`), :func:`njit` (with the harness's compile options) and
+  :func:`numba_version` (for a plugin's record), for a plugin that compiles its own;
 - :func:`progress_bar` (a long step's progress: a job's stage, a bar, or plain lines);
 - the Python API, :mod:`lfdbench.api`: ``run``, ``sweep``, ``load_run``, ``records``,
   ``report`` (``run``, ``sweep``, ``load_run`` also from ``lfdbench``; ``records`` and
@@ -41,7 +41,7 @@ from .params import (Boolean, Check, Constraint, Interval, Mapping, Matrix, Opti
 from .records import atomic_write_bytes, atomic_write_json, atomic_write_npz, atomic_write_text
 from .task import EvalResult, MetricSpec, ReferenceTable, Task
 from .threads import single_threaded
-from .compiled import import_numba, njit, numba_cache_folder
+from .compiled import import_numba, njit, numba_cache_folder, numba_version
 from .progress import progress_bar
 from . import api
 from .api import load_run, run, sweep
@@ -57,7 +57,8 @@ __all__ = [
     "mean_pointwise_error", "dtw_distance", "min_dtw_distance", "normalised_dtw",
     "discrete_frechet", "discrete_frechet_batch", "swept_error_area", "grid_starts",
     "save_png", "plot_field", "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_npz",
-    "single_threaded", "import_numba", "njit", "numba_cache_folder", "progress_bar",
+    "single_threaded", "import_numba", "njit", "numba_cache_folder", "numba_version",
+    "progress_bar",
     "api", "run", "sweep", "load_run",
     "LfdBenchError", "ConfigError", "ContractError", "FitFailed", "InvalidDemonstrationError",
     "OutputError", "UnknownPluginError", "__version__",

@@ -22,6 +22,17 @@ def numba_cache_folder() -> Path:
     return Path(root) / "numba"
 
 
+def numba_version() -> str:
+    """numba's installed version (``"not installed"`` if absent), looked up without importing
+    it: what a plugin's ``choices()`` records about its compiled kernels."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("numba")
+    except PackageNotFoundError:
+        return "not installed"
+
+
 def import_numba():
     """The ``numba`` module, imported with ``NUMBA_CACHE_DIR`` set to
     :func:`numba_cache_folder` (unless the environment already sets it).

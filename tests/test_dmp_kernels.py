@@ -1,4 +1,4 @@
-"""DMP's compiled DOP853 and rhs (methods/_dmp_kernels.py) against scipy and numpy.
+"""DMP's compiled DOP853 and rhs (methods/dmp/kernels.py) against scipy and numpy.
 
 ``DMP._rhs`` runs the numba rhs; ``DMP._numpy_rhs`` is the same transformation system in
 numpy. They agree to rounding (a loop sums in another order than BLAS) on 1-, 2- and 7-D
@@ -75,7 +75,7 @@ def test_responses_match_scipy_on_the_numpy_rhs(shape):
 
 
 def _dop853(model, rel, rtol, atol):
-    from lfdbench.methods import _dmp_kernels
+    from lfdbench.methods.dmp import kernels as _dmp_kernels
 
     alpha_z, beta_z, alpha_s = model._constants()
     state0 = np.zeros(2 * (1 + model.n_dims_))

@@ -306,8 +306,8 @@ def test_third_party_method_and_task_sweep_beside_builtins(toy_plugin, toy_task,
     ("clfdm", ("sklearn", "numba", "lfdbench.methods.gmr.kernels"),
      ("sklearn.mixture", "numba", "lfdbench.methods.gmr.kernels")),
     # and DMP's compiled rhs
-    ("dmp", ("numba", "lfdbench.methods._dmp_kernels"),
-     ("numba", "lfdbench.methods._dmp_kernels")),
+    ("dmp", ("numba", "lfdbench.methods.dmp.kernels"),
+     ("numba", "lfdbench.methods.dmp.kernels")),
 ])
 def test_preload_modules_stay_out_of_a_process_start_and_come_with_get_class(method, absent,
                                                                           present):

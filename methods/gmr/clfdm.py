@@ -50,10 +50,10 @@ from scipy.optimize import minimize
 from scipy.special import softmax
 
 from lfdbench import (Boolean, ConfigError, Demonstration, FitFailed, Interval,
-                      InvalidDemonstrationError, Method, Options, resolve_seed, single_threaded,
-                      validate_demos)
+                      InvalidDemonstrationError, Method, Options, numba_version, resolve_seed,
+                      single_threaded, validate_demos)
 
-from .mixture import StackedGMR, compiled_kernels, numba_version
+from .mixture import StackedGMR, compiled_kernels
 
 RHO_FORMS = ("code", "paper")
 

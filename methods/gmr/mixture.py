@@ -173,12 +173,3 @@ def compiled_kernels():
         _KERNELS.append(kernels)
     return _KERNELS[0]
 
-
-def numba_version() -> str:
-    """numba's installed version, looked up without importing it."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("numba")
-    except PackageNotFoundError:
-        return "not installed"

@@ -72,9 +72,9 @@ from scipy.optimize import minimize
 from scipy.special import softmax
 
 from lfdbench import (Demonstration, FitFailed, Interval, InvalidDemonstrationError, Method,
-                      Options, resolve_seed, single_threaded, validate_demos)
+                      Options, numba_version, resolve_seed, single_threaded, validate_demos)
 
-from .mixture import StackedGMR, compiled_kernels, logsumexp_rows, numba_version
+from .mixture import StackedGMR, compiled_kernels, logsumexp_rows
 
 OBJECTIVES = ("mse", "likelihood")
 STABILITY = ("constraints", "parametrization")

@@ -41,7 +41,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from lfdbench import (ConfigError, Demonstration, Interval, Method, Options, Trajectory,
-                      finalize_trajectory, single_threaded, validate_demos)
+                      finalize_trajectory, numba_version, single_threaded, validate_demos)
 
 #: regressions that fit the forcing-term weights
 REGRESSIONS = ("lwr", "lstsq")
@@ -87,9 +87,9 @@ class DMP(Method):
     name = "dmp"
     display_name = "DMP"
     order = 0
-    version = "2"  # 2: DOP853 and the rhs compiled (_dmp_kernels.py); scipy's to rounding
+    version = "2"  # 2: DOP853 and the rhs compiled (kernels.py); scipy's to rounding
     # numba and the compiled integration, loaded once per sweep worker before it forks its jobs
-    preload = (f"{__package__}._dmp_kernels",)
+    preload = (f"{__package__}.kernels",)
     time_indexed = True
     reference = ("A. J. Ijspeert, J. Nakanishi, H. Hoffmann, P. Pastor, S. Schaal, "
                  "'Dynamical Movement Primitives: Learning Attractor Models for Motor "
@@ -289,7 +289,7 @@ class DMP(Method):
         with ``h`` the unforced response to ``y(0) - g = 1, y'(0) = 0`` and
         ``p_j`` the response of dimension j to the unit-amplitude forcing
         term from rest. Both are integrated once per call (DOP853 with this
-        method's ``rtol``/``atol``, compiled: :func:`._dmp_kernels.dop853`
+        method's ``rtol``/``atol``, compiled: :func:`.kernels.dop853`
         does what ``scipy.integrate.solve_ivp(method="DOP853", t_eval=t)``
         does, to rounding, the step sizes amplified by the error estimate's
         cancellation; the harness ``integrator`` settings are for fields and
@@ -357,7 +357,7 @@ class DMP(Method):
 
     def _unit_responses(self, rel: np.ndarray):
         """The start-independent responses ``h, h', p, p'`` at times ``rel`` (from 0), by the
-        compiled DOP853 (:func:`._dmp_kernels.dop853`: scipy's algorithm and tableau, the
+        compiled DOP853 (:func:`.kernels.dop853`: scipy's algorithm and tableau, the
         rhs inlined).
 
         Parameters
@@ -393,7 +393,7 @@ class DMP(Method):
 
     def _rhs(self):
         """The transformation system's ``rhs(t, state)`` on the compiled kernel
-        (:func:`._dmp_kernels.rhs`); :meth:`_numpy_rhs` is the same in numpy."""
+        (:func:`.kernels.rhs`); :meth:`_numpy_rhs` is the same in numpy."""
         alpha_z, beta_z, alpha_s = self._constants()
         kernel = _kernels().rhs
         tau = float(self.tau_)
@@ -454,32 +454,22 @@ class DMP(Method):
                           "offset/amplitude): scipy's DOP853 algorithm (solve_ivp with t_eval: "
                           "its tableau, initial step, error norm, step control and dense "
                           "output) compiled with the rhs (numba "
-                          f"{_numba_version()}, methods/_dmp_kernels.py; scipy's result to "
+                          f"{numba_version()}, methods/dmp/kernels.py; scipy's result to "
                           "rounding, within scipy's own error where a step decision at the "
                           "tolerance flips); phase solved exactly",
             "predict": "raises NotImplementedError (no state-feedback field)",
         }
 
 
-def _numba_version() -> str:
-    """numba's installed version, looked up without importing it."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("numba")
-    except PackageNotFoundError:
-        return "not installed"
-
-
 _KERNELS: list = []  # the compiled module and scipy's DOP853 tableau, on first use
 
 
 def _kernels():
-    """:mod:`._dmp_kernels`, imported once (``preload`` has a sweep worker import it first)."""
+    """:mod:`.kernels`, imported once (``preload`` has a sweep worker import it first)."""
     if not _KERNELS:
-        from . import _dmp_kernels
+        from . import kernels
 
-        _KERNELS.extend((_dmp_kernels, _dmp_kernels.tableau()))
+        _KERNELS.extend((kernels, kernels.tableau()))
     return _KERNELS[0]
 
 
