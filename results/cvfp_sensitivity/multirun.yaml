@@ -1,8 +1,8 @@
 hydra:
   run:
-    dir: ${output_root}/${name}/${lfd_job_id:}
+    dir: ${lfd_output_dir:}/${lfd_job_id:}
   sweep:
-    dir: ${output_root}/${name}
+    dir: ${lfd_output_dir:}
     subdir: ${lfd_job_id:}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -18,7 +18,7 @@ hydra:
     max_nbytes: null
     mmap_mode: r
   sweeper:
-    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    _target_: hydra_plugins.lfdbench_launcher.sweeper.CheckedSweeper
     max_batch_size: null
     params:
       method.tau: 0.1,0.3,1.0
@@ -128,11 +128,12 @@ hydra:
     hydra: []
     task:
     - +experiment=cvfp_sensitivity
+    - output_root=/work/runs/r9s
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=cvfp_sensitivity,progress=false
+    override_dirname: +experiment=cvfp_sensitivity,output_root=/work/runs/r9s,progress=false
     id: ???
     num: ???
     config_name: config
@@ -168,7 +169,7 @@ hydra:
       hydra/hydra_logging: default
       hydra/hydra_help: default
       hydra/help: default
-      hydra/sweeper: basic
+      hydra/sweeper: lfdbench
       hydra/launcher: local_parallel
       hydra/output: default
   verbose: false
@@ -186,6 +187,9 @@ method:
   goal_equilibrium: true
   ridge: 0.0
   tau_margin: 0.0
+  tube_radius: null
+  lyapunov: null
+  lyapunov_rate: 0.01
 task:
   name: lasa
   shape: Angle
@@ -213,7 +217,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: cvfp_sensitivity
-output_root: results
+output_root: /work/runs/r9s
 force: false
 retry_failed: false
 timeout_s: 1800

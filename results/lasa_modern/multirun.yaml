@@ -21,8 +21,7 @@ hydra:
     _target_: hydra_plugins.lfdbench_launcher.sweeper.CheckedSweeper
     max_batch_size: null
     params:
-      method: seds,clfdm,lpvds,nnbc,sdsef,sdd
-      seed: 0,1,2
+      method: vfp,cvfp,dmp
       task.shape: Angle,BendedLine,CShape,DoubleBendedLine,GShape,JShape,JShape_2,Khamesh,LShape,Leaf_1,Leaf_2,Line,Multi_Models_1,Multi_Models_2,Multi_Models_3,Multi_Models_4,NShape,PShape,RShape,Saeghe,Sharpc,Sine,Snake,Spoon,Sshape,Trapezoid,WShape,Worm,Zshape,heee
   help:
     app_name: ${hydra.job.name}
@@ -127,14 +126,13 @@ hydra:
   overrides:
     hydra: []
     task:
-    - +experiment=lasa_modern
-    - method=clfdm
-    - output_root=outputs
+    - +experiment=lasa_modern_unseeded
+    - output_root=/work/runs/r9
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=lasa_modern,method=clfdm,output_root=outputs,progress=false
+    override_dirname: +experiment=lasa_modern_unseeded,output_root=/work/runs/r9,progress=false
     id: ???
     num: ???
     config_name: config
@@ -161,9 +159,9 @@ hydra:
       provider: schema
     output_dir: ???
     choices:
-      experiment: lasa_modern
+      experiment: lasa_modern_unseeded
       task: lasa
-      method: clfdm
+      method: vfp
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
@@ -175,24 +173,13 @@ hydra:
       hydra/output: default
   verbose: false
 method:
-  name: clfdm
-  n_components: 10
-  n_asymmetric: 1
-  w: 0.0001
-  tol_mat_bias: 0.1
-  optimize_priors: true
-  upper_bound_eigenvalue: true
-  rho_form: code
-  rho0: 1.0
-  kappa0: 0.1
-  subsample: 1
-  max_iter: 500
-  tol_stopping: 1.0e-10
-  n_restarts: 1
-  gmm_reg_covar: 1.0e-06
-  gmm_n_init: 1
-  gmm_max_iter: 500
-  seed: null
+  name: vfp
+  degree: 5
+  path_degree: 1
+  path_pieces: null
+  path_tol: 0.02
+  goal_equilibrium: true
+  ridge: 0.0
 task:
   name: lasa
   shape: Angle
@@ -220,7 +207,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: lasa_modern
-output_root: outputs
+output_root: /work/runs/r9
 force: false
 retry_failed: false
 timeout_s: 1800

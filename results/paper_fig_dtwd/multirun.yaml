@@ -127,13 +127,12 @@ hydra:
     hydra: []
     task:
     - +experiment=paper_fig_dtwd
-    - method=clfdm
-    - output_root=outputs
+    - output_root=/work/runs/r9
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=paper_fig_dtwd,method=clfdm,output_root=outputs,progress=false
+    override_dirname: +experiment=paper_fig_dtwd,output_root=/work/runs/r9,progress=false
     id: ???
     num: ???
     config_name: config
@@ -162,7 +161,7 @@ hydra:
     choices:
       experiment: paper_fig_dtwd
       task: lasa
-      method: clfdm
+      method: vfp
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
@@ -174,24 +173,13 @@ hydra:
       hydra/output: default
   verbose: false
 method:
-  name: clfdm
-  n_components: 10
-  n_asymmetric: 1
-  w: 0.0001
-  tol_mat_bias: 0.1
-  optimize_priors: true
-  upper_bound_eigenvalue: true
-  rho_form: code
-  rho0: 1.0
-  kappa0: 0.1
-  subsample: 1
-  max_iter: 500
-  tol_stopping: 1.0e-10
-  n_restarts: 1
-  gmm_reg_covar: 1.0e-06
-  gmm_n_init: 1
-  gmm_max_iter: 500
-  seed: null
+  name: vfp
+  degree: 5
+  path_degree: 1
+  path_pieces: null
+  path_tol: 0.02
+  goal_equilibrium: true
+  ridge: 0.0
 task:
   name: lasa
   shape: Angle
@@ -219,7 +207,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: paper_fig_dtwd
-output_root: outputs
+output_root: /work/runs/r9
 force: false
 retry_failed: false
 timeout_s: 1800
