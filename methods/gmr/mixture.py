@@ -172,4 +172,3 @@ def compiled_kernels():
 
         _KERNELS.append(kernels)
     return _KERNELS[0]
-
