@@ -1,4 +1,4 @@
-"""DMP plugin (methods/dmp.py): reproduction, convergence and the method contract."""
+"""DMP plugin (methods/dmp/): reproduction, convergence and the method contract."""
 
 import numpy as np
 import pytest
