@@ -374,17 +374,25 @@ def test_a_damaged_artefact_makes_the_job_unfinished(tiny, tmp_path, damage):
         assert records.check_artefacts(sweep / "job", redone) is None
 
 
-def test_committed_records_without_an_artefact_list_stay_complete():
-    """Backwards compatibility: records from before artefact lists are read as complete, and
-    the committed records that list their artefacts match them."""
+def test_committed_records_match_their_artefacts_and_old_records_stay_complete(tmp_path):
+    """The committed records that list their artefacts match them, and a record from before
+    artefact lists (as every record was until 2026-12-16) is read as complete."""
     paths = sorted((REPO / "results").glob("*/*/run.json"))
     if not paths:
         pytest.skip("no committed results")
-    old = [p for p in paths if "artefacts" not in read_run_record(p)]
-    assert old, "no committed record from before artefact lists left to check"
     for path in paths:  # models and rollouts are not committed (.gitignore): absent is fine
         rec = read_run_record(path)
         assert records.check_artefacts(path.parent, rec, missing_ok=True) is None, path
+    rec = json.loads(paths[0].read_text())
+    # an old record: no record_format, no artefact list, so nothing to check against
+    assert rec.pop("record_format") >= 2 and rec.pop("artefacts")
+    job = tmp_path / "old_job"
+    job.mkdir()
+    (job / "run.json").write_text(json.dumps(rec))
+    assert runner.finished_record(job)["job_id"] == rec["job_id"]
+    rec.update(record_format=2, artefacts={"rollouts.npz": {"size": 1, "sha256": "0" * 64}})
+    (job / "run.json").write_text(json.dumps(rec))
+    assert runner.finished_record(job) is None
 
 
 def test_a_metric_no_table_can_show_is_recorded_as_a_contract_failure(tiny, tmp_path):
