@@ -260,6 +260,13 @@ def to_markdown(data: dict) -> str:
         "import; what a sweep worker pays once (CLF-DM's `preload`) before it forks its jobs, "
         "and what plugin discovery (`lfdbench list`) never pays.",
         "",
+    ]
+    return "\n".join(lines + load_table(lt))
+
+
+def load_table(lt: dict) -> list[str]:
+    """The markdown lines of :func:`load_times`' result ``lt``: a row per cache state."""
+    lines = [
         "| cache | runs | CPU median s (numba's import + the kernels) | of which the kernels' "
         "load (or compilation) | CPU runs s |",
         "|---|---|---|---|---|",
@@ -270,9 +277,8 @@ def to_markdown(data: dict) -> str:
         load = statistics.median(r["kernels_cpu_s"] for r in runs)
         lines.append(f"| {kind} | {len(runs)} | {statistics.median(cpu):.2f} | {load:.2f} | "
                      f"{', '.join(f'{c:.2f}' for c in cpu)} |")
-    lines += ["", "Empty cache: `LFDBENCH_CACHE` set to a new folder (numba compiles and writes "
-              "the kernels there).", ""]
-    return "\n".join(lines)
+    return lines + ["", "Empty cache: `LFDBENCH_CACHE` set to a new folder (numba compiles and "
+                    "writes the kernels there).", ""]
 
 
 def main(argv=None) -> int:

@@ -43,7 +43,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench_clfdm_field import SKIPPED, _bdf_rollouts, _ends, load_times, per_call  # noqa: E402
+from bench_clfdm_field import (SKIPPED, _bdf_rollouts, _ends, load_table, load_times,  # noqa: E402
+                               per_call)
 
 from lfdbench import atomic_write_text  # noqa: E402
 from lfdbench.records import machine_summary  # noqa: E402
@@ -290,19 +291,8 @@ def to_markdown(data: dict) -> str:
         "import: what a sweep worker pays once (SEDS's and CLF-DM's `preload`) before it forks "
         "its jobs, and what plugin discovery never pays.",
         "",
-        "| cache | runs | CPU median s (numba's import + the kernels) | of which the kernels' "
-        "load (or compilation) | CPU runs s |",
-        "|---|---|---|---|---|",
     ]
-    for kind in ("warm", "empty"):
-        runs = lt[kind]
-        cpu = [r["cpu_s"] for r in runs]
-        load = statistics.median(r["kernels_cpu_s"] for r in runs)
-        lines.append(f"| {kind} | {len(runs)} | {statistics.median(cpu):.2f} | {load:.2f} | "
-                     f"{', '.join(f'{c:.2f}' for c in cpu)} |")
-    lines += ["", "Empty cache: `LFDBENCH_CACHE` set to a new folder (numba compiles and writes "
-              "the kernels there).", ""]
-    return "\n".join(lines)
+    return "\n".join(lines + load_table(lt))
 
 
 def main(argv=None) -> int:
