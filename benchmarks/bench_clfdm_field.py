@@ -210,15 +210,8 @@ def to_markdown(data: dict) -> str:
         "they replaced (StackedGMR, the WSAQF gradient and Hessian, the minimal correction). "
         "They agree to rounding (~1e-13 relative; `tests/test_clfdm_kernels.py`).",
         "",
-        f"## One call (CPU microseconds, medians of {meta['repeats']} blocks of 2,000 calls, "
-        f"{meta['per_call_shape']} model, states from its demonstrations, as a rollout calls)",
-        "",
-        "| call | states | numpy | kernel | ratio |",
-        "|---|---|---|---|---|",
     ]
-    for r in data["per_call"]:
-        lines.append(f"| {r['call']} | {r['n_points']} | {r['us']['numpy']:.1f} | "
-                     f"{r['us']['kernel']:.1f} | {r['ratio']:.3f} |")
+    lines += per_call_table(data)
     lines += [
         "",
         "## `task.evaluate` (7 reproduction, 7 long, 16 grid rollouts), one fitted model, "
@@ -262,6 +255,22 @@ def to_markdown(data: dict) -> str:
         "",
     ]
     return "\n".join(lines + load_table(lt))
+
+
+def per_call_table(data: dict) -> list[str]:
+    """The markdown lines of :func:`per_call`'s rows in ``data["per_call"]``, with a heading."""
+    meta = data["meta"]
+    lines = [
+        f"## One call (CPU microseconds, medians of {meta['repeats']} blocks of 2,000 calls, "
+        f"{meta['per_call_shape']} model, states from its demonstrations, as a rollout calls)",
+        "",
+        "| call | states | numpy | kernel | ratio |",
+        "|---|---|---|---|---|",
+    ]
+    for r in data["per_call"]:
+        lines.append(f"| {r['call']} | {r['n_points']} | {r['us']['numpy']:.1f} | "
+                     f"{r['us']['kernel']:.1f} | {r['ratio']:.3f} |")
+    return lines
 
 
 def load_table(lt: dict) -> list[str]:

@@ -44,7 +44,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench_clfdm_field import (SKIPPED, _bdf_rollouts, _ends, load_table, load_times,  # noqa: E402
-                               per_call)
+                               per_call, per_call_table)
 
 from lfdbench import atomic_write_text  # noqa: E402
 from lfdbench.records import machine_summary  # noqa: E402
@@ -196,15 +196,8 @@ def to_markdown(data: dict) -> str:
         "fallback then takes finite differences). Kernels and numpy agree to rounding "
         "(`tests/test_seds_kernels.py`).",
         "",
-        f"## One call (CPU microseconds, medians of {meta['repeats']} blocks of 2,000 calls, "
-        f"{meta['per_call_shape']} model, states from its demonstrations, as a rollout calls)",
-        "",
-        "| call | states | numpy | kernel | ratio |",
-        "|---|---|---|---|---|",
     ]
-    for r in data["per_call"]:
-        lines.append(f"| {r['call']} | {r['n_points']} | {r['us']['numpy']:.1f} | "
-                     f"{r['us']['kernel']:.1f} | {r['ratio']:.3f} |")
+    lines += per_call_table(data)
     lines += [
         "",
         f"## `task.evaluate` CPU (7 reproduction, 7 long, 16 grid rollouts), one fitted model, "
