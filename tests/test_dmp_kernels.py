@@ -78,8 +78,7 @@ def _dop853(model, rel, rtol, atol):
     from lfdbench.methods.dmp import kernels as _dmp_kernels
 
     alpha_z, beta_z, alpha_s = model._constants()
-    state0 = np.zeros(2 * (1 + model.n_dims_))
-    state0[0] = 1.0
+    state0 = model._response_start()
     h_abs = _dmp_kernels.initial_step(model._rhs(), 0.0, state0, rel[-1], rtol, atol)
     return _dmp_kernels.dop853(rel, state0, h_abs, rtol, atol, alpha_z, beta_z, alpha_s,
                                model.tau_, *model._kernel_arrays(), *_dmp_kernels.tableau())

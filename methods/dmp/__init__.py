@@ -345,14 +345,23 @@ class DMP(Method):
         """:meth:`_unit_responses` by scipy's ``solve_ivp`` DOP853 on ``rhs(t, state)``
         (:meth:`_rhs`, or the numpy reference :meth:`_numpy_rhs`): the code before, which
         the tests and ``benchmarks/bench_dmp_rollout.py`` compare with."""
-        m = 1 + self.n_dims_  # positions [h, p_1..p_n], then velocity states z = tau y'
-        state0 = np.zeros(2 * m)
-        state0[0] = 1.0
-        sol = solve_ivp(rhs, (0.0, float(rel[-1])), state0, method="DOP853", t_eval=rel,
-                        rtol=self.rtol, atol=self.atol)
+        sol = solve_ivp(rhs, (0.0, float(rel[-1])), self._response_start(), method="DOP853",
+                        t_eval=rel, rtol=self.rtol, atol=self.atol)
         if sol.status < 0 or sol.y.shape[1] != len(rel):
             return None
-        Y, tau = sol.y, self.tau_
+        return self._split_responses(sol.y)
+
+    def _response_start(self) -> np.ndarray:
+        """The unit responses' joint start, shape (2 (1 + n_dims),): positions ``[h, p_1..p_n]``
+        then velocity states ``z = tau y'``; ``h(0) = 1``, everything else at rest."""
+        state0 = np.zeros(2 * (1 + self.n_dims_))
+        state0[0] = 1.0
+        return state0
+
+    def _split_responses(self, Y: np.ndarray) -> tuple:
+        """``(h, h', p, p')`` from the integrated joint state ``Y``, shape (2 (1 + n_dims),
+        n_steps) (see :meth:`_unit_responses`)."""
+        m, tau = 1 + self.n_dims_, self.tau_
         return Y[0], Y[m] / tau, Y[1:m].T, Y[m + 1:].T / tau
 
     def _unit_responses(self, rel: np.ndarray):
@@ -373,9 +382,7 @@ class DMP(Method):
         """
         kernels = _kernels()
         alpha_z, beta_z, alpha_s = self._constants()
-        m = 1 + self.n_dims_
-        state0 = np.zeros(2 * m)
-        state0[0] = 1.0
+        state0 = self._response_start()
         rtol, atol = float(self.rtol), float(self.atol)
         rel = np.ascontiguousarray(rel, dtype=np.float64)
         h_abs = kernels.initial_step(self._rhs(), 0.0, state0, float(rel[-1]), rtol, atol)
@@ -383,8 +390,7 @@ class DMP(Method):
                                       float(self.tau_), *self._kernel_arrays(), *_tableau())
         if filled < len(rel):
             return None
-        tau = self.tau_
-        return Y[0], Y[m] / tau, Y[1:m].T, Y[m + 1:].T / tau
+        return self._split_responses(Y)
 
     def _kernel_arrays(self) -> tuple:
         """centres, widths and weights in the kernels' layout (C-ordered float64)."""

@@ -37,6 +37,7 @@ import numpy as np
 
 from scipy.integrate import DOP853
 from scipy.integrate._ivp import rk as _rk
+from scipy.integrate._ivp.common import select_initial_step
 
 from lfdbench import import_numba, njit, numba_cache_folder
 
@@ -282,8 +283,8 @@ def tableau() -> tuple:
 
 def initial_step(rhs, t0: float, y0: np.ndarray, t_bound: float, rtol: float,
                  atol: float) -> float:
-    """The first step size scipy's DOP853 tries (its ``select_initial_step`` rule: Hairer,
-    Norsett and Wanner, Sec. II.4), in numpy as scipy computes it, so the compiled
+    """The first step size scipy's DOP853 tries: scipy's own ``select_initial_step`` (Hairer,
+    Norsett and Wanner, Sec. II.4) on ``rhs``, as ``solve_ivp`` calls it, so the compiled
     integration starts from the same step to the bit.
 
     Parameters
@@ -299,19 +300,6 @@ def initial_step(rhs, t0: float, y0: np.ndarray, t_bound: float, rtol: float,
     -------
     float
     """
-    def rms(x):
-        return np.linalg.norm(x) / x.size ** 0.5
-
     f0 = np.asarray(rhs(t0, y0))
-    interval = abs(t_bound - t0)
-    scale = atol + np.abs(y0) * rtol
-    d0, d1 = rms(y0 / scale), rms(f0 / scale)
-    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-    h0 = min(h0, interval)
-    f1 = np.asarray(rhs(t0 + h0, y0 + h0 * f0))
-    d2 = rms((f1 - f0) / scale) / h0
-    if d1 <= 1e-15 and d2 <= 1e-15:
-        h1 = max(1e-6, h0 * 1e-3)
-    else:
-        h1 = (0.01 / max(d1, d2)) ** (1 / (_ERROR_ORDER + 1))
-    return min(100 * h0, h1, interval)
+    return float(select_initial_step(rhs, t0, y0, t_bound, np.inf, f0, 1.0, _ERROR_ORDER, rtol,
+                                     atol))
