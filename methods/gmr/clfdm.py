@@ -53,12 +53,12 @@ from lfdbench import (Boolean, ConfigError, Demonstration, FitFailed, Interval,
                       InvalidDemonstrationError, Method, Options, numba_version, resolve_seed,
                       single_threaded, validate_demos)
 
-from .mixture import StackedGMR, compiled_kernels
+from .mixture import CompiledField, StackedGMR, compiled_kernels
 
 RHO_FORMS = ("code", "paper")
 
 
-class CLFDM(Method):
+class CLFDM(CompiledField, Method):
     """CLF-DM (Khansari-Zadeh and Billard 2014) with a GMR base field.
 
     Parameters
@@ -384,25 +384,11 @@ class CLFDM(Method):
     def _field_args(self) -> tuple:
         """The compiled kernels' arguments after the states: the fitted arrays (copied once
         per fit into the kernels' layout, and not pickled) and the rho parameters."""
-        cached = self.__dict__.get("_kernel_args")
-        if cached is None or cached[0] is not self.gmr_ or cached[1] is not self.energy_:
-            arrays = compiled_kernels().field_arrays(self.gmr_, self.energy_)
-            cached = self._kernel_args = (self.gmr_, self.energy_, arrays)
-        return (*cached[2], self.rho_form == "code", float(self.rho0), float(self.kappa0),
+        arrays = self._kernel_arrays(
+            (self.gmr_, self.energy_),
+            lambda: compiled_kernels().field_arrays(self.gmr_, self.energy_))
+        return (*arrays, self.rho_form == "code", float(self.rho0), float(self.kappa0),
                 float(self.energy_scale_))
-
-    def __getstate__(self) -> dict:
-        state = dict(self.__dict__)
-        state.pop("_kernel_args", None)  # derived from gmr_ and energy_, rebuilt on first use
-        return state
-
-    def _states(self, X: np.ndarray) -> np.ndarray:
-        """``X`` as float states of the fitted dimension, shape (n_points, n_dims)."""
-        self._check_fitted()
-        X = np.asarray(X, float)
-        if X.ndim != 2 or X.shape[1] != self.gmr_.n_dims:
-            raise ValueError(f"X must have shape (n_points, {self.gmr_.n_dims}), got {X.shape}")
-        return X
 
     def jacobian(self, X: np.ndarray) -> np.ndarray:
         """Jacobians of :meth:`predict`, shape ``(n_points, n_dims, n_dims)``.

@@ -29,6 +29,8 @@ the same formulas by compiled kernels instead (:mod:`.kernels`, reached by
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 
@@ -172,3 +174,37 @@ def compiled_kernels():
 
         _KERNELS.append(kernels)
     return _KERNELS[0]
+
+
+class CompiledField:
+    """What SEDS and CLF-DM share around their compiled kernels (a mixin): the fitted arrays
+    in the kernels' layout, cached on the model while the fitted objects they come from stay
+    the same (a refit rebuilds them) and never pickled, and the check of the states a kernel
+    is called on."""
+
+    #: whether one state of shape (n_dims,) is taken as one row (else only (n_points, n_dims))
+    one_state_as_row: ClassVar[bool] = False
+
+    def _kernel_arrays(self, sources: tuple, build) -> tuple:
+        """``build()``, computed again only when one of ``sources`` (the fitted objects it
+        reads) is no longer the object it was built from."""
+        cached = self.__dict__.get("_kernel_args")
+        if cached is None or len(cached[0]) != len(sources) or any(
+                a is not b for a, b in zip(cached[0], sources)):
+            cached = self._kernel_args = (sources, build())
+        return cached[1]
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_kernel_args", None)  # derived from the fitted objects, rebuilt on first use
+        return state
+
+    def _states(self, X: np.ndarray) -> np.ndarray:
+        """``X`` as float states of the fitted dimension, shape (n_points, n_dims)."""
+        self._check_fitted()
+        X = np.asarray(X, float)
+        if self.one_state_as_row:
+            X = np.atleast_2d(X)
+        if X.ndim != 2 or X.shape[1] != self.gmr_.n_dims:
+            raise ValueError(f"X must have shape (n_points, {self.gmr_.n_dims}), got {X.shape}")
+        return X

@@ -74,14 +74,14 @@ from scipy.special import softmax
 from lfdbench import (Demonstration, FitFailed, Interval, InvalidDemonstrationError, Method,
                       Options, numba_version, resolve_seed, single_threaded, validate_demos)
 
-from .mixture import StackedGMR, compiled_kernels, logsumexp_rows
+from .mixture import CompiledField, StackedGMR, compiled_kernels, logsumexp_rows
 
 OBJECTIVES = ("mse", "likelihood")
 STABILITY = ("constraints", "parametrization")
 _LOG_2PI = np.log(2.0 * np.pi)
 
 
-class SEDS(Method):
+class SEDS(CompiledField, Method):
     """Stable Estimator of Dynamical Systems.
 
     Parameters
@@ -120,6 +120,7 @@ class SEDS(Method):
 
     name = "seds"
     display_name = "SEDS"
+    one_state_as_row = True  # predict((n_dims,)) gives one row, as before its kernels
     # imported when the method runs, not at discovery: scikit-learn's EM, and the compiled
     # field (numba and its kernels, loaded once per sweep worker before it forks its jobs)
     preload = ("sklearn.mixture", f"{__package__}.kernels")
@@ -427,27 +428,11 @@ class SEDS(Method):
         """:meth:`jacobian` in numpy (the reference the kernel is tested against)."""
         return self.gmr_.jacobian(self._states(X))
 
-    def _states(self, X: np.ndarray) -> np.ndarray:
-        """``X`` as float states of the fitted dimension, shape (n_points, n_dims) (one
-        state of shape (n_dims,) becomes one row)."""
-        self._check_fitted()
-        X = np.atleast_2d(np.asarray(X, float))
-        if X.ndim != 2 or X.shape[1] != self.gmr_.n_dims:
-            raise ValueError(f"X must have shape (n_points, {self.gmr_.n_dims}), got {X.shape}")
-        return X
-
     def _field_args(self) -> tuple:
         """The compiled kernels' arguments after the states: the fitted GMR's arrays (copied
         once per fit into the kernels' layout, and not pickled)."""
-        cached = self.__dict__.get("_kernel_args")
-        if cached is None or cached[0] is not self.gmr_:
-            cached = self._kernel_args = (self.gmr_, compiled_kernels().gmr_arrays(self.gmr_))
-        return cached[1]
-
-    def __getstate__(self) -> dict:
-        state = dict(self.__dict__)
-        state.pop("_kernel_args", None)  # derived from gmr_, rebuilt on first use
-        return state
+        return self._kernel_arrays((self.gmr_,),
+                                   lambda: compiled_kernels().gmr_arrays(self.gmr_))
 
     def choices(self) -> dict:
         return {
