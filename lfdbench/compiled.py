@@ -62,3 +62,29 @@ def njit(*signature, cache: bool = True):
     """
     return import_numba().njit(*signature, cache=cache, nogil=True, fastmath=False,
                                error_model="numpy")
+
+
+def field_signatures():
+    """The numba signatures of a compiled field and of its Jacobian, as the integrator's
+    compiled stiff solver calls them (:mod:`lfdbench._bdf`): ``(X, floats, ints, out)``
+    with ``X`` the states ``(k, n_dims)``, the field's fitted numbers packed into ``floats``
+    (float64) and ``ints`` (int64), and ``out`` the velocities ``(k, n_dims)`` or the
+    Jacobians ``(k, n_dims, n_dims)``, written in place (non-finite values allowed).
+
+    Returns
+    -------
+    (numba signature, numba signature)
+        The field's and the Jacobian's.
+    """
+    types = import_numba().types
+    X, floats, ints = types.float64[:, ::1], types.float64[::1], types.int64[::1]
+    return (types.void(X, floats, ints, types.float64[:, ::1]),
+            types.void(X, floats, ints, types.float64[:, :, ::1]))
+
+
+def cfunc(signature, cache: bool = True):
+    """``numba.cfunc`` with :func:`njit`'s options: a compiled function the integrator's
+    kernels call through its address (a field or Jacobian of :func:`field_signatures`), so
+    that they compile and cache once for every field."""
+    return import_numba().cfunc(signature, cache=cache, nopython=True, fastmath=False,
+                                error_model="numpy")
