@@ -15,9 +15,13 @@ are printed, with each target met / not met.
 - Episodes: full pick-and-place episodes of each condition with the reference
   field (``DemoTrackingField``; the benchmark times the harness, not a
   method). Wall time is also given per 20 simulated seconds.
+- Obstacle episodes: each also runs with the modulation's numpy sum (the
+  code before the compiled kernel of ``tasks/iiwa/kernels.py``), the two
+  alternated in one process, and the two runs' trajectories compared.
 - Modulation: the recorded joint states and obstacle positions of
   moving-obstacle episodes are replayed through a fresh
-  :class:`ObstacleModulation`, timing voxel lookup + ``f + alpha h`` per step.
+  :class:`ObstacleModulation`, timing voxel lookup + ``f + alpha h`` per step
+  (compiled sum, then numpy sum).
 - Map: built in a fresh subprocess with an empty cache folder (wall time and
   peak resident memory of that process), then loaded from the cache in another.
 - Fits: CVF-P with each iiwa experiment's method settings (read from
@@ -112,35 +116,79 @@ def pybullet_alone(repeats: int) -> dict:
 
 
 def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict, list]:
+    """Episodes of one condition with the reference field, timed; with an obstacle each
+    episode also runs with the modulation's numpy sum (the code before its kernel), the two
+    alternated in this process (which goes first swaps from episode to episode), and the
+    two runs' trajectories compared."""
     from lfdbench.tasks.iiwa import IiwaPickPlace
+    from lfdbench.tasks.iiwa.modulation import compiled_kernels
     from lfdbench.tasks.iiwa.tracking import DemoTrackingField
 
+    compiled_kernels()  # the task's preload: loaded before the episodes, as in a sweep worker
     task = IiwaPickPlace(condition=condition, n_episodes=repeats, cache_dir=cache_dir).load()
     models = {ph: DemoTrackingField().fit(d) for ph, d in task.fit_sets().items()}
     starts, crossings = task.start_states(0), task.crossing_times(0)
-    task.run_episode(models, starts[0], crossing_time=float(crossings[0]))  # warm-up
-    walls, per20, cpu20, sims, records = [], [], [], [], []
+    mod = task.modulation_
+    paths = (True, False) if mod is not None else (True,)  # compiled sum, numpy sum
+    for compiled in paths:  # warm-up
+        if mod is not None:
+            mod.compiled = compiled
+        task.run_episode(models, starts[0], crossing_time=float(crossings[0]))
+    runs = {c: {"walls": [], "per20": [], "cpu20": [], "sims": [], "records": []} for c in paths}
     for k in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        ep, rec = task.run_episode(models, starts[k], crossing_time=float(crossings[k]))
-        wall, cpu = time.perf_counter() - t, time.process_time() - c
-        walls.append(wall)
-        sims.append(ep["duration"])
-        per20.append(wall * 20.0 / ep["duration"])
-        cpu20.append(cpu * 20.0 / ep["duration"])
-        records.append((ep, rec))
-    out = {"wall_s": summary(walls), "simulated_s": summary(sims), "wall_per_20s": summary(per20),
-           "cpu_per_20s": summary(cpu20), "statuses": [ep["status"] for ep, _ in records]}
-    return out, [(task, rec) for _, rec in records]
+        for compiled in (paths if k % 2 == 0 else paths[::-1]):
+            if mod is not None:
+                mod.compiled = compiled
+            t, c = time.perf_counter(), time.process_time()
+            ep, rec = task.run_episode(models, starts[k], crossing_time=float(crossings[k]))
+            wall, cpu = time.perf_counter() - t, time.process_time() - c
+            run = runs[compiled]
+            run["walls"].append(wall)
+            run["sims"].append(ep["duration"])
+            run["per20"].append(wall * 20.0 / ep["duration"])
+            run["cpu20"].append(cpu * 20.0 / ep["duration"])
+            run["records"].append((ep, rec))
+    if mod is not None:
+        mod.compiled = True
+    new = runs[True]
+    out = {"wall_s": summary(new["walls"]), "simulated_s": summary(new["sims"]),
+           "wall_per_20s": summary(new["per20"]), "cpu_per_20s": summary(new["cpu20"]),
+           "statuses": [ep["status"] for ep, _ in new["records"]]}
+    if mod is not None:
+        old = runs[False]
+        out["numpy_sum"] = {"wall_per_20s": summary(old["per20"]), "cpu_per_20s": summary(old["cpu20"]),
+                            "statuses": [ep["status"] for ep, _ in old["records"]]}
+        out["numpy_vs_compiled"] = compare_episodes(old["records"], new["records"])
+    return out, [(task, rec) for _, rec in new["records"]]
 
 
-def modulation_per_step(recorded: list) -> dict:
+def compare_episodes(old: list, new: list) -> dict:
+    """How far the same episodes run with the numpy and the compiled sum drift apart: the
+    largest joint-angle and command differences over the recorded steps, whether every
+    episode ended the same way, and the largest relative change of its numbers."""
+    same, dq, dcmd, rel = True, 0.0, 0.0, 0.0
+    for (e0, r0), (e1, r1) in zip(old, new):
+        same &= (e0["status"] == e1["status"] and e0["control_steps"] == e1["control_steps"]
+                 and r0["q"].shape == r1["q"].shape)
+        if r0["q"].shape == r1["q"].shape:
+            dq = max(dq, float(np.abs(r0["q"] - r1["q"]).max()))
+            dcmd = max(dcmd, float(np.abs(r0["command"] - r1["command"]).max()))
+        for key in ("min_obstacle_clearance", "mean_joint_deviation", "max_joint_deviation",
+                    "mean_tool_deviation", "max_tool_deviation", "completion_time"):
+            a, b = e0.get(key), e1.get(key)
+            if a is not None and b is not None and a != b:
+                rel = max(rel, abs(a - b) / max(abs(a), abs(b)))
+    return {"same_outcomes": bool(same), "max_abs_dq_rad": dq, "max_abs_dcommand": dcmd,
+            "max_rel_episode_value": rel, "episodes": len(new)}
+
+
+def modulation_per_step(recorded: list, compiled: bool = True) -> dict:
     from lfdbench.tasks.iiwa.modulation import ObstacleModulation
 
     steps, cpus, lookups = [], [], []
     for task, rec in recorded:
         base = task.modulation_
-        mod = ObstacleModulation(base.ik_map, base.alpha, base.r)
+        mod = ObstacleModulation(base.ik_map, base.alpha, base.r, compiled=compiled)
         radius = float(task.obstacle_radius) + float(task.modulation_margin)
         f = np.zeros(7)
         for q, c in zip(rec["q"], rec["obstacle"]):
@@ -154,7 +202,7 @@ def modulation_per_step(recorded: list) -> dict:
     return {"steps": int(len(ms)), "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
             "max_ms": float(ms.max()), "mean_ms": float(ms.mean()),
             "cpu_median_ms": float(np.median(cpu)), "cpu_p95_ms": float(np.percentile(cpu, 95)),
-            "cpu_max_ms": float(cpu.max()),
+            "cpu_max_ms": float(cpu.max()), "cpu_mean_ms": float(cpu.mean()),
             "obstacle_voxels_median": float(np.median(lookups))}
 
 
@@ -284,9 +332,14 @@ def main(argv=None):
             report["episodes"][condition] = res
             if condition == "obstacle_moving":
                 recorded = recs
-            print(condition, res["wall_per_20s"], res["statuses"], flush=True)
+            print(condition, "CPU per 20 s", res["cpu_per_20s"], res["statuses"], flush=True)
+            if "numpy_sum" in res:
+                print(condition, "numpy sum: CPU per 20 s", res["numpy_sum"]["cpu_per_20s"],
+                      res["numpy_vs_compiled"], flush=True)
         report["modulation"] = modulation_per_step(recorded)
         print("modulation", report["modulation"], flush=True)
+        report["modulation_numpy"] = modulation_per_step(recorded, compiled=False)
+        print("modulation, numpy sum", report["modulation_numpy"], flush=True)
         report["fits"] = fits(args.fit_repeats)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -339,6 +392,19 @@ def markdown(r: dict) -> str:
                      f"({c['median']:.3f} s CPU; wall {w['min']:.3f}-{w['max']:.3f}, n={w['n']}; episodes of "
                      f"{res['simulated_s']['median']:.1f} s) | "
                      f"{'0.5 s wall' if not cond.startswith('obstacle') else '0.4 s CPU'} |")
+    for cond, res in e.items():
+        if "numpy_sum" in res:
+            old, cmp_ = res["numpy_sum"]["cpu_per_20s"], res["numpy_vs_compiled"]
+            new = res["cpu_per_20s"]
+            lines.append(f"| episode `{cond}`, CPU per 20 simulated s: modulation summed by numpy (before) "
+                         f"-> by the compiled kernel (now), alternated in this process | {old['median']:.3f} s -> "
+                         f"{new['median']:.3f} s ({old['median'] / new['median']:.2f}x; numpy {old['min']:.3f}-"
+                         f"{old['max']:.3f}, kernel {new['min']:.3f}-{new['max']:.3f}, n={new['n']}) | 0.4 s CPU |")
+            lines.append(f"| the same episodes, numpy vs kernel: outcomes | "
+                         f"{'the same statuses and step counts' if cmp_['same_outcomes'] else '**outcomes differ**'}; "
+                         f"joint angles within {cmp_['max_abs_dq_rad']:.1e} rad, commands within "
+                         f"{cmp_['max_abs_dcommand']:.1e} rad/s, clearances and deviations within "
+                         f"{cmp_['max_rel_episode_value']:.1e} relative ({cmp_['episodes']} episodes) | - |")
     lines.append("| the same, CPU per 20 simulated s as a multiple of pybullet alone (same process; a yardstick "
                  "less sensitive to the machine's load) | "
                  + ", ".join(f"`{c}` {res['cpu_per_20s']['median'] / pb['cpu']['median']:.2f}x" for c, res in e.items())
@@ -349,6 +415,10 @@ def markdown(r: dict) -> str:
         f"({mod['steps']} steps, {mod['obstacle_voxels_median']:.0f} obstacle voxels) | 5 ms |",
         f"| the same, CPU time of the step (no preemption by other jobs) | "
         f"{mod['cpu_median_ms']:.3f} ms median, {mod['cpu_p95_ms']:.3f} ms p95, {mod['cpu_max_ms']:.2f} ms max | 5 ms |",
+        *([f"| the same steps with the numpy sum (before the kernel), CPU | "
+           f"{r['modulation_numpy']['cpu_median_ms']:.3f} ms median ({r['modulation_numpy']['cpu_mean_ms']:.3f} ms mean, "
+           f"kernel {mod['cpu_mean_ms']:.3f} ms mean), {r['modulation_numpy']['cpu_p95_ms']:.3f} ms p95 | - |"]
+          if "modulation_numpy" in r else []),
         f"| IK map build (fresh process, empty cache) | {m['build_wall_s']['median']:.1f} s "
         f"({m['build_wall_s']['min']:.1f}-{m['build_wall_s']['max']:.1f}, n={m['build_wall_s']['n']}) | 180 s |",
         f"| IK map build, peak resident memory | {m['build_peak_rss_gb']['median']:.2f} GB "

@@ -163,20 +163,32 @@ def test_modulation_cache_follows_a_moving_obstacle(tmp_path):
 
 
 
-def _reference_repulsion(ik_map, x, voxels, r):
-    """The paper's double sum term by term: every voxel, every configuration it lists."""
+def _reference_repulsion(ik_map, x, voxels, r, sizes: bool = False):
+    """The paper's double sum term by term: every voxel, every configuration it lists;
+    with ``sizes`` also the sum of the terms' magnitudes (what rounding errors scale with)."""
     dims = list(ik_map.sampled)
     h = np.zeros(len(x))
+    size = 0.0
     for v in sorted(set(int(v) for v in voxels if v >= 0)):
         for j in ik_map.indices[ik_map.indptr[v]:ik_map.indptr[v + 1]]:
             d = np.asarray(x, float)[dims] - ik_map.configs[j][dims].astype(float)
             n = np.sqrt(sum(float(di) * float(di) for di in d))
             if n > 0:
                 h[dims] += d / n ** r
-    return h
+                size += n ** (1 - r)
+    return (h, size) if sizes else h
 
 
-def test_vectorised_repulsion_matches_the_term_by_term_sum():
+def _close(got, x, ik_map, voxels, r) -> bool:
+    """``got`` equals the term-by-term sum to rounding: within 1e-12 of the terms' summed
+    magnitudes (a sum in another order, or of counts times distinct terms, rounds otherwise
+    and the components can cancel)."""
+    want, size = _reference_repulsion(ik_map, x, voxels, r, sizes=True)
+    return bool(np.all(np.abs(got - want) <= 1e-12 * size))
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_vectorised_repulsion_matches_the_term_by_term_sum(compiled):
     # a random map: 300 configurations of 5 joints (joints 0, 2, 3 sampled) over 40 voxels
     rng = np.random.default_rng(7)
     n_configs, n_voxels = 300, 40
@@ -187,20 +199,20 @@ def test_vectorised_repulsion_matches_the_term_by_term_sum():
                    indices=np.concatenate(lists).astype(np.int32), origin=np.zeros(3),
                    voxel_size=1.0, shape=(2, 4, 5))
     for r in (10.0, 3.0, 2.5):
-        mod = ObstacleModulation(ik_map, alpha=1.0, r=r)
+        mod = ObstacleModulation(ik_map, alpha=1.0, r=r, compiled=compiled)
         for _ in range(30):  # the obstacle moves: voxel sets change, repeat and come back
             voxels = rng.choice(n_voxels, rng.integers(0, 12), replace=False)
             X = rng.uniform(-2, 2, (3, 5))
-            want = np.array([_reference_repulsion(ik_map, x, voxels, r) for x in X])
-            assert np.allclose(mod.repulsion(X, voxels), want, rtol=1e-12, atol=0)
-            assert np.allclose(mod.repulsion(X[1], voxels), want[1], rtol=1e-12, atol=0)
+            got = mod.repulsion(X, voxels)
+            assert all(_close(g, x, ik_map, voxels, r) for g, x in zip(got, X))
+            assert np.array_equal(mod.repulsion(X[1], voxels), got[1])
         # x on an obstacle configuration: that 0/0 term contributes nothing
         voxels = np.flatnonzero(np.diff(indptr) > 0)[:3]
         x = np.zeros(5)
         x[[0, 2, 3]] = ik_map.configs[ik_map.indices[indptr[voxels[0]]]][[0, 2, 3]]
         got = mod.repulsion(x, voxels)
         assert np.all(np.isfinite(got))
-        assert np.allclose(got, _reference_repulsion(ik_map, x, voxels, r), rtol=1e-12, atol=0)
+        assert _close(got, x, ik_map, voxels, r)
 
 
 def test_ball_lookups_are_reused_only_for_the_same_ball(tmp_path):

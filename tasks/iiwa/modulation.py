@@ -30,7 +30,22 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from lfdbench import numba_version
+
 from .ikmap import IKMap
+
+_KERNEL_JOINTS = 4  # the sampled joints :func:`.kernels.repulsion` takes (fewer: padded)
+_KERNELS: list = []  # the kernels module, imported on first use (it imports numba)
+
+
+def compiled_kernels():
+    """:mod:`.kernels`, imported once (the task's ``preload`` has a sweep worker import it
+    before it forks its jobs)."""
+    if not _KERNELS:
+        from . import kernels
+
+        _KERNELS.append(kernels)
+    return _KERNELS[0]
 
 
 class ObstacleModulation:
@@ -43,12 +58,16 @@ class ObstacleModulation:
         Strength of the modulation (> 0).
     r : float
         Decay exponent: each term has magnitude ``||x - j||^(1 - r)``.
+    compiled : bool
+        Sum ``h`` by the compiled kernel (:mod:`.kernels`) where it applies, else by numpy
+        (the reference; the benchmark and the tests switch it).
     """
 
-    def __init__(self, ik_map: IKMap, alpha: float, r: float):
+    def __init__(self, ik_map: IKMap, alpha: float, r: float, compiled: bool = True):
         self.ik_map = ik_map
         self.alpha = float(alpha)
         self.r = float(r)
+        self.compiled = bool(compiled)
         self._dims = np.asarray(ik_map.sampled, np.int64)
         # how many of the current obstacle voxels each configuration occupies, kept
         # incrementally: a moving obstacle changes only a few voxels per control step
@@ -141,6 +160,10 @@ class ObstacleModulation:
     def repulsion(self, X: np.ndarray, voxels: np.ndarray) -> np.ndarray:
         """``h(t, X)`` for the obstacle voxels at time t.
 
+        Summed by the compiled kernel (:func:`.kernels.repulsion`) while :attr:`compiled`
+        and the map samples at most 4 joints, else by the numpy reference
+        (:meth:`_numpy_repulsion`); the two agree to rounding.
+
         Parameters
         ----------
         X : ndarray, shape (n_points, n_dims) or (n_dims,)
@@ -157,21 +180,41 @@ class ObstacleModulation:
         out = np.zeros_like(X2)
         _, counts = self.obstacle_configurations(voxels)
         if len(counts):
-            columns = self._columns  # (n_sampled, n_distinct)
-            diff, dist2, square, hit = self._work  # written in place: no allocation per step
-            for i, x in enumerate(X2):
-                np.subtract(x[self._dims, None], columns, out=diff)
-                np.multiply(diff[0], diff[0], out=dist2)
-                for row in diff[1:]:
-                    dist2 += np.multiply(row, row, out=square)
-                dist = np.sqrt(dist2, out=dist2)
-                np.greater(dist, 0, out=hit)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    scale = np.divide(counts, np.power(dist, self.r, out=dist), out=dist)
-                if not hit.all():  # a term with x == j is 0/0: it contributes nothing
-                    scale[~hit] = 0.0
-                out[i, self._dims] = diff @ scale
+            if self.compiled and len(self._dims) <= _KERNEL_JOINTS:
+                out[:, self._dims] = self._compiled_repulsion(X2, counts)
+            else:
+                self._numpy_repulsion(X2, counts, out)
         return out[0] if single else out
+
+    def _compiled_repulsion(self, X2: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """The sum by the kernel, shape (n_points, n_sampled); fewer than 4 sampled joints
+        are padded with zeros (which add exactly 0 to every distance)."""
+        kernels = compiled_kernels()
+        n_sampled = len(self._dims)
+        columns = self._columns  # (n_sampled, n_distinct), C-ordered
+        states = np.zeros((len(X2), _KERNEL_JOINTS))
+        states[:, :n_sampled] = X2[:, self._dims]
+        if n_sampled < _KERNEL_JOINTS:
+            columns = np.vstack([columns, np.zeros((_KERNEL_JOINTS - n_sampled, columns.shape[1]))])
+        return kernels.repulsion(states, columns, counts, self.r)[:, :n_sampled]
+
+    def _numpy_repulsion(self, X2: np.ndarray, counts: np.ndarray, out: np.ndarray) -> None:
+        """The reference sum in numpy, row by row, into the sampled joints of ``out``
+        (n_points, n_dims); ``counts`` from :meth:`obstacle_configurations` (non-empty)."""
+        columns = self._columns  # (n_sampled, n_distinct)
+        diff, dist2, square, hit = self._work  # written in place: no allocation per step
+        for i, x in enumerate(X2):
+            np.subtract(x[self._dims, None], columns, out=diff)
+            np.multiply(diff[0], diff[0], out=dist2)
+            for row in diff[1:]:
+                dist2 += np.multiply(row, row, out=square)
+            dist = np.sqrt(dist2, out=dist2)
+            np.greater(dist, 0, out=hit)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                scale = np.divide(counts, np.power(dist, self.r, out=dist), out=dist)
+            if not hit.all():  # a term with x == j is 0/0: it contributes nothing
+                scale[~hit] = 0.0
+            out[i, self._dims] = diff @ scale
 
     def __call__(self, velocity: np.ndarray, X: np.ndarray, voxels: np.ndarray) -> np.ndarray:
         """The modulated velocity ``f(x) + alpha h(t, x)`` given ``velocity = f(x)``."""
@@ -184,6 +227,12 @@ class ObstacleModulation:
             X = np.atleast_2d(np.asarray(X, float))
             return self(field(X), X, voxels_at(t))
         return f_tilde
+
+    def summed_by(self) -> str:
+        """What sums ``h``: the compiled kernel (with numba's version) or numpy."""
+        if self.compiled and len(self._dims) <= _KERNEL_JOINTS:
+            return f"compiled: tasks/iiwa/kernels.py (numba {numba_version()}), equal to numpy to rounding"
+        return "numpy"
 
     def settings(self) -> dict:
         """alpha, r and the map they refer to (JSON-serialisable)."""
