@@ -215,6 +215,32 @@ def test_vectorised_repulsion_matches_the_term_by_term_sum(compiled):
         assert _close(got, x, ik_map, voxels, r)
 
 
+def test_voxels_in_ball_are_the_voxels_whose_centre_is_within_the_radius(tmp_path):
+    # against every voxel centre of the map, distances as np.linalg.norm takes them: the same
+    # voxels to the last rounding, in the same (flat index) order, also where a voxel's centre
+    # lies exactly on the sphere
+    _, (ik_map, _, _) = _small_map(tmp_path)
+    every = np.arange(int(np.prod(ik_map.shape)))
+    centres = ik_map.voxel_centers(every)
+    rng = np.random.default_rng(5)
+    size = ik_map.voxel_size
+    extent = np.array(ik_map.shape) * size
+    for trial in range(450):
+        if trial % 3 == 0:
+            c = ik_map.origin + rng.uniform(-0.2, 1.2, 3) * extent
+            radius = rng.uniform(0.0, 0.4)
+        elif trial % 3 == 1:
+            c = ik_map.origin + (rng.integers(0, ik_map.shape) + rng.choice([0.0, 0.5, 1.0], 3)) * size
+            radius = size * rng.integers(0, 5) * rng.choice([0.5, 1.0])
+        else:  # another voxel's centre exactly on the sphere: it is inside (<=)
+            v, w = rng.choice(len(every), 2)
+            c = centres[v] + rng.choice([0.0, 0.3 * size])
+            radius = float(np.linalg.norm(centres[w:w + 1] - c, axis=1)[0])
+        want = every[np.linalg.norm(centres - c, axis=1) <= radius]
+        got = ik_map.voxels_in_ball(c, radius)
+        assert got.dtype == np.int64 and np.array_equal(got, want), (c, radius)
+
+
 def test_ball_lookups_are_reused_only_for_the_same_ball(tmp_path):
     _, (ik_map, _, _) = _small_map(tmp_path)
     mod = ObstacleModulation(ik_map, alpha=1.0, r=10.0)

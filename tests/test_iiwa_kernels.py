@@ -90,3 +90,30 @@ def test_kernel_zero_term_and_nan_state_as_numpy():
 def test_the_task_preloads_the_kernel_and_records_the_sum():
     assert "lfdbench.tasks.iiwa.kernels" in IiwaPickPlace.preload
     assert kernels.NUMBA_VERSION and kernels.LOAD_SECONDS >= 0
+
+
+def test_compiled_bookkeeping_equals_numpy_exactly():
+    # the obstacle wanders over overlapping voxels: sets grow, shrink, jump, empty and repeat
+    rng = np.random.default_rng(11)
+    ik_map = _random_map(rng, 3000, 7, (0, 1, 2, 3), per_voxel=600)
+    fast = ObstacleModulation(ik_map, alpha=1.0, r=10.0)
+    ref = ObstacleModulation(ik_map, alpha=1.0, r=10.0, compiled=False)
+    voxels = np.empty(0, np.int64)
+    for step in range(200):
+        move = rng.integers(4)
+        if move == 0:  # a jump
+            voxels = rng.choice(30, rng.integers(0, 15), replace=False)
+        elif move == 1:  # one in, one out
+            voxels = np.union1d(np.setdiff1d(voxels, rng.choice(30, 1)), rng.choice(30, 1))
+        elif move == 2 and step % 7 == 0:
+            voxels = np.empty(0, np.int64)
+        got, want = fast.obstacle_configurations(voxels), ref.obstacle_configurations(voxels)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        assert np.array_equal(fast._distinct, ref._distinct)
+        assert np.array_equal(fast._counts, ref._counts)
+        assert got[1].dtype == np.float64 and got[0].shape == (len(got[1]), 4)
+    # from scratch: every configuration of the voxels, counted once per voxel
+    ids = np.concatenate([ik_map.indices[ik_map.indptr[v]:ik_map.indptr[v + 1]]
+                          for v in np.unique(voxels)] + [np.empty(0, np.int32)])
+    distinct, counts = np.unique(ids, return_counts=True)
+    assert np.array_equal(fast._distinct, distinct) and np.array_equal(got[1], counts)

@@ -142,11 +142,15 @@ class IKMap:
         lo, hi = np.maximum(lo, 0), np.minimum(hi, np.array(self.shape) - 1)
         if np.any(hi < lo):
             return np.empty(0, np.int64)
-        ijk = np.array(np.meshgrid(*[np.arange(a, b + 1) for a, b in zip(lo, hi)],
-                                   indexing="ij")).reshape(3, -1).T
-        centers = self.origin + (ijk + 0.5) * self.voxel_size
-        keep = np.linalg.norm(centers - center, axis=1) <= radius
-        return np.ravel_multi_index(ijk[keep].T, self.shape)
+        # the box's distances axis by axis, added as norm(centres - center, axis=1) adds the
+        # squares ((x^2 + y^2) + z^2): the same voxels as from a grid of index triples, in the
+        # same order, with fewer numpy calls (a moving obstacle asks every few control steps)
+        axes = [np.arange(a, b + 1) for a, b in zip(lo, hi)]
+        sq = [(o + (ax + 0.5) * self.voxel_size - c) ** 2
+              for ax, o, c in zip(axes, self.origin, center)]
+        dist = np.sqrt((sq[0][:, None, None] + sq[1][None, :, None]) + sq[2][None, None, :])
+        i, j, k = np.nonzero(dist <= radius)  # C order, as the grid's rows were
+        return np.ravel_multi_index((i + lo[0], j + lo[1], k + lo[2]), self.shape)
 
     def config_ids(self, voxels: np.ndarray) -> np.ndarray:
         """Configuration indices of the given voxels, concatenated (repeats kept)."""

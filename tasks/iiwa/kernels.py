@@ -1,4 +1,4 @@
-"""The obstacle modulation's repulsion sum as a compiled (numba) kernel.
+"""The obstacle modulation's two per-step costs as compiled (numba) kernels.
 
 :meth:`ObstacleModulation.repulsion <lfdbench.tasks.iiwa.modulation.ObstacleModulation.repulsion>`
 sums, per state row ``x`` and control step,
@@ -9,7 +9,7 @@ over the distinct IK-map configurations ``j`` of the obstacle voxels (5,900 for 
 obstacle, up to 39,000 for the moving one), in the map's sampled joints (4 in the
 published map), a term with ``x == j`` contributing zero. The numpy reference
 (``ObstacleModulation._numpy_repulsion``) makes about ten passes over those arrays per row;
-:func:`repulsion` makes one, about ten times faster:
+:func:`repulsion` makes one, about five times faster per call:
 
 - ``||x - j||^r`` as ``(||x - j||^2)^(r / 2)``: by repeated squaring where ``r / 2`` is a
   whole number below 128 (``r = 10``: ``v * (v^2)^2``), else by ``pow``. Either differs from
@@ -24,8 +24,14 @@ to rounding, not bit for bit (``tests/test_iiwa_kernels.py``). A NaN state gives
 numpy (the zero term adds ``0 * (x - j)``, not nothing); a term whose power underflows to 0
 gives inf, as numpy's division does.
 
+:func:`move_obstacle` is the bookkeeping behind those configurations when the obstacle's
+voxels change (a moving obstacle: every few control steps): the per-configuration voxel
+counts updated for the voxels that came and went, the occupied configurations merged
+sorted, their joints gathered. Integers and copies only: equal to the numpy reference
+(``ObstacleModulation._numpy_move``) exactly.
+
 Importing this module imports numba (through :func:`lfdbench.njit`: the harness's disk
-cache and compile options) and loads the kernel, compiled for its one signature
+cache and compile options) and loads the kernels, compiled for their one signature each
 (C-ordered float64 arrays), from that cache or compiles it on an empty one. The iiwa task
 names it in its ``preload``: plugin discovery never imports it, a sweep worker does once
 before it forks its jobs.
@@ -122,6 +128,101 @@ def repulsion(X, columns, counts, r):
                 total += acc[k, lane]
             out[i, k] = total
     return out
+
+
+@njit(cache=False)
+def _missing_from(a, b):
+    """The elements of sorted distinct ``a`` not in sorted distinct ``b``, sorted."""
+    out = np.empty(len(a), np.int64)
+    n, j = 0, 0
+    for v in a:
+        while j < len(b) and b[j] < v:
+            j += 1
+        if j == len(b) or b[j] != v:
+            out[n] = v
+            n += 1
+    return out[:n]
+
+
+def _readonly(dtype):
+    """A C-ordered read-only 1-D array type (the map's arrays are memory-mapped read-only)."""
+    return _types.Array(dtype, 1, "C", readonly=True)
+
+
+_types = import_numba().types
+
+
+@njit(_types.Tuple((_types.int64[::1], _types.float64[:, ::1], _types.float64[::1]))(
+    _types.int32[::1], _readonly(_types.int64), _readonly(_types.int32), _types.int64[::1],
+    _types.int64[::1], _types.int64[::1], _types.float64[:, ::1]))
+def move_obstacle(counts, indptr, indices, before, after, distinct, all_columns):
+    """The obstacle's voxels change from ``before`` to ``after``: update how many of them
+    each configuration occupies, and gather the configurations occupied now.
+
+    Parameters
+    ----------
+    counts : ndarray of int32, shape (n_configs,)
+        Per map configuration, how many of the ``before`` voxels hold it; updated in place.
+    indptr, indices : ndarray
+        The map's voxel -> configurations lists (each lists a configuration once).
+    before, after : ndarray of int64
+        Sorted distinct voxel indices.
+    distinct : ndarray of int64, shape (n_before,)
+        The configurations with ``counts > 0`` before, sorted.
+    all_columns : ndarray, shape (n_sampled, n_configs)
+        Every configuration's sampled joints, joint by joint.
+
+    Returns
+    -------
+    distinct : ndarray of int64, shape (n_after,)
+        The configurations occupied now, sorted.
+    columns : ndarray, shape (n_sampled, n_after)
+        Their sampled joints.
+    weights : ndarray, shape (n_after,)
+        Their counts, as float64.
+    """
+    entered, left = _missing_from(after, before), _missing_from(before, after)
+    n_in = 0
+    for v in entered:
+        n_in += indptr[v + 1] - indptr[v]
+    fresh = np.empty(n_in, np.int64)  # configurations from no obstacle voxel to one
+    n_fresh = 0
+    for v in entered:  # all increments before any decrement, as the numpy bookkeeping does
+        for q in range(indptr[v], indptr[v + 1]):
+            c = indices[q]
+            if counts[c] == 0:
+                fresh[n_fresh] = c
+                n_fresh += 1
+            counts[c] += 1
+    gone = False
+    for v in left:  # a fresh configuration is in no left voxel (it had count 0): it stays
+        for q in range(indptr[v], indptr[v + 1]):
+            c = indices[q]
+            counts[c] -= 1
+            gone |= counts[c] == 0
+    kept = distinct[counts[distinct] > 0] if gone else distinct
+    fresh = np.sort(fresh[:n_fresh])
+    # merge the two sorted, disjoint lists
+    n = len(kept) + n_fresh
+    out = np.empty(n, np.int64)
+    i, j = 0, 0
+    for t in range(n):
+        if j == n_fresh or (i < len(kept) and kept[i] < fresh[j]):
+            out[t] = kept[i]
+            i += 1
+        else:
+            out[t] = fresh[j]
+            j += 1
+    n_sampled = all_columns.shape[0]
+    columns = np.empty((n_sampled, n))
+    weights = np.empty(n)
+    for k in range(n_sampled):
+        row = all_columns[k]
+        for t in range(n):
+            columns[k, t] = row[out[t]]
+    for t in range(n):
+        weights[t] = counts[out[t]]
+    return out, columns, weights
 
 
 #: seconds this module's import took (numba's import and the kernel's load or compilation)

@@ -59,7 +59,8 @@ class ObstacleModulation:
     r : float
         Decay exponent: each term has magnitude ``||x - j||^(1 - r)``.
     compiled : bool
-        Sum ``h`` by the compiled kernel (:mod:`.kernels`) where it applies, else by numpy
+        Keep the obstacle's configurations and sum ``h`` by the compiled kernels
+        (:mod:`.kernels`; the sum where the map samples at most 4 joints), else by numpy
         (the reference; the benchmark and the tests switch it).
     """
 
@@ -130,7 +131,28 @@ class ObstacleModulation:
         if self._counts is None:
             self._counts = np.zeros(m.n_configs, np.int32)
             self._distinct = np.empty(0, np.int64)
-        counts = self._counts
+        if self._all_columns is None:  # once per map: a gather of columns beats one of rows
+            self._all_columns = np.ascontiguousarray(m.configs[:, self._dims].T, np.float64)
+        if self.compiled:
+            distinct, self._columns, weights = compiled_kernels().move_obstacle(
+                self._counts, np.asarray(m.indptr, np.int64), np.asarray(m.indices, np.int32),
+                self._voxels, voxels, self._distinct, self._all_columns)
+        else:
+            distinct = self._numpy_move(voxels)
+            self._columns = self._all_columns.take(distinct, axis=1)
+            weights = self._counts[distinct].astype(np.float64)
+        self._voxels, self._distinct = voxels, distinct
+        self._cache = (self._columns.T, weights)
+        n = len(distinct)
+        self._work = (np.empty((len(self._dims), n)), np.empty(n), np.empty(n), np.empty(n, bool))
+        self._input = given if self._answered(given) else None
+        return self._cache
+
+    def _numpy_move(self, voxels: np.ndarray) -> np.ndarray:
+        """The numpy reference of :func:`.kernels.move_obstacle`: update the counts from the
+        voxels before (``self._voxels``) to ``voxels`` (sorted, distinct); return the
+        configurations occupied now, sorted."""
+        m, counts = self.ik_map, self._counts
         entered, left = [], []
         # a voxel lists each configuration once, so fancy-index increments are exact
         for v in np.setdiff1d(voxels, self._voxels, assume_unique=True):
@@ -146,15 +168,7 @@ class ObstacleModulation:
             distinct = distinct[counts[distinct] > 0]
         if entered:  # disjoint from distinct and from each other (they had count 0)
             distinct = np.sort(np.concatenate([distinct] + [e.astype(np.int64) for e in entered]))
-        self._voxels, self._distinct = voxels, distinct
-        if self._all_columns is None:  # once per map: a gather of columns beats one of rows
-            self._all_columns = np.ascontiguousarray(m.configs[:, self._dims].T, np.float64)
-        self._columns = self._all_columns.take(distinct, axis=1)
-        self._cache = (self._columns.T, counts[distinct].astype(np.float64))
-        n = len(distinct)
-        self._work = (np.empty((len(self._dims), n)), np.empty(n), np.empty(n), np.empty(n, bool))
-        self._input = given if self._answered(given) else None
-        return self._cache
+        return distinct
 
     # -- the field -------------------------------------------------------------
     def repulsion(self, X: np.ndarray, voxels: np.ndarray) -> np.ndarray:
@@ -229,10 +243,14 @@ class ObstacleModulation:
         return f_tilde
 
     def summed_by(self) -> str:
-        """What sums ``h``: the compiled kernel (with numba's version) or numpy."""
-        if self.compiled and len(self._dims) <= _KERNEL_JOINTS:
-            return f"compiled: tasks/iiwa/kernels.py (numba {numba_version()}), equal to numpy to rounding"
-        return "numpy"
+        """What keeps the obstacle's configurations and sums ``h``: the compiled kernels
+        (with numba's version) or numpy."""
+        if not self.compiled:
+            return "numpy"
+        where = f"tasks/iiwa/kernels.py (numba {numba_version()})"
+        if len(self._dims) > _KERNEL_JOINTS:
+            return f"configurations: {where}; sum: numpy"
+        return f"compiled: {where}; the sum equal to numpy's to rounding"
 
     def settings(self) -> dict:
         """alpha, r and the map they refer to (JSON-serialisable)."""
