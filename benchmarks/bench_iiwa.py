@@ -15,13 +15,14 @@ are printed, with each target met / not met.
 - Episodes: full pick-and-place episodes of each condition with the reference
   field (``DemoTrackingField``; the benchmark times the harness, not a
   method). Wall time is also given per 20 simulated seconds.
-- Obstacle episodes: each also runs with the modulation's numpy sum (the
-  code before the compiled kernel of ``tasks/iiwa/kernels.py``), the two
-  alternated in one process, and the two runs' trajectories compared.
+- Obstacle episodes: each also runs with the modulation in numpy (the code
+  before the compiled kernels of ``tasks/iiwa/kernels.py``: the repulsion
+  sum and the voxel bookkeeping), the two alternated in one process, and the
+  two runs' trajectories compared.
 - Modulation: the recorded joint states and obstacle positions of
   moving-obstacle episodes are replayed through a fresh
   :class:`ObstacleModulation`, timing voxel lookup + ``f + alpha h`` per step
-  (compiled sum, then numpy sum).
+  (compiled kernels, then numpy).
 - Map: built in a fresh subprocess with an empty cache folder (wall time and
   peak resident memory of that process), then loaded from the cache in another.
 - Fits: CVF-P with each iiwa experiment's method settings (read from
@@ -117,7 +118,7 @@ def pybullet_alone(repeats: int) -> dict:
 
 def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict, list]:
     """Episodes of one condition with the reference field, timed; with an obstacle each
-    episode also runs with the modulation's numpy sum (the code before its kernel), the two
+    episode also runs with the modulation in numpy (the code before its kernels), the two
     alternated in this process (which goes first swaps from episode to episode), and the
     two runs' trajectories compared."""
     from lfdbench.tasks.iiwa import IiwaPickPlace
@@ -129,7 +130,7 @@ def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict,
     models = {ph: DemoTrackingField().fit(d) for ph, d in task.fit_sets().items()}
     starts, crossings = task.start_states(0), task.crossing_times(0)
     mod = task.modulation_
-    paths = (True, False) if mod is not None else (True,)  # compiled sum, numpy sum
+    paths = (True, False) if mod is not None else (True,)  # compiled kernels, numpy
     for compiled in paths:  # warm-up
         if mod is not None:
             mod.compiled = compiled
@@ -156,14 +157,14 @@ def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict,
            "statuses": [ep["status"] for ep, _ in new["records"]]}
     if mod is not None:
         old = runs[False]
-        out["numpy_sum"] = {"wall_per_20s": summary(old["per20"]), "cpu_per_20s": summary(old["cpu20"]),
+        out["numpy_modulation"] = {"wall_per_20s": summary(old["per20"]), "cpu_per_20s": summary(old["cpu20"]),
                             "statuses": [ep["status"] for ep, _ in old["records"]]}
         out["numpy_vs_compiled"] = compare_episodes(old["records"], new["records"])
     return out, [(task, rec) for _, rec in new["records"]]
 
 
 def compare_episodes(old: list, new: list) -> dict:
-    """How far the same episodes run with the numpy and the compiled sum drift apart: the
+    """How far the same episodes run with the modulation in numpy and compiled drift apart: the
     largest joint-angle and command differences over the recorded steps, whether every
     episode ended the same way, and the largest relative change of its numbers."""
     same, dq, dcmd, rel = True, 0.0, 0.0, 0.0
@@ -333,13 +334,13 @@ def main(argv=None):
             if condition == "obstacle_moving":
                 recorded = recs
             print(condition, "CPU per 20 s", res["cpu_per_20s"], res["statuses"], flush=True)
-            if "numpy_sum" in res:
-                print(condition, "numpy sum: CPU per 20 s", res["numpy_sum"]["cpu_per_20s"],
+            if "numpy_modulation" in res:
+                print(condition, "numpy modulation: CPU per 20 s", res["numpy_modulation"]["cpu_per_20s"],
                       res["numpy_vs_compiled"], flush=True)
         report["modulation"] = modulation_per_step(recorded)
         print("modulation", report["modulation"], flush=True)
         report["modulation_numpy"] = modulation_per_step(recorded, compiled=False)
-        print("modulation, numpy sum", report["modulation_numpy"], flush=True)
+        print("modulation, numpy", report["modulation_numpy"], flush=True)
         report["fits"] = fits(args.fit_repeats)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -393,11 +394,11 @@ def markdown(r: dict) -> str:
                      f"{res['simulated_s']['median']:.1f} s) | "
                      f"{'0.5 s wall' if not cond.startswith('obstacle') else '0.4 s CPU'} |")
     for cond, res in e.items():
-        if "numpy_sum" in res:
-            old, cmp_ = res["numpy_sum"]["cpu_per_20s"], res["numpy_vs_compiled"]
+        if "numpy_modulation" in res:
+            old, cmp_ = res["numpy_modulation"]["cpu_per_20s"], res["numpy_vs_compiled"]
             new = res["cpu_per_20s"]
-            lines.append(f"| episode `{cond}`, CPU per 20 simulated s: modulation summed by numpy (before) "
-                         f"-> by the compiled kernel (now), alternated in this process | {old['median']:.3f} s -> "
+            lines.append(f"| episode `{cond}`, CPU per 20 simulated s: modulation by numpy (before) "
+                         f"-> by the compiled kernels (now), alternated in this process | {old['median']:.3f} s -> "
                          f"{new['median']:.3f} s ({old['median'] / new['median']:.2f}x; numpy {old['min']:.3f}-"
                          f"{old['max']:.3f}, kernel {new['min']:.3f}-{new['max']:.3f}, n={new['n']}) | 0.4 s CPU |")
             lines.append(f"| the same episodes, numpy vs kernel: outcomes | "
@@ -405,6 +406,12 @@ def markdown(r: dict) -> str:
                          f"joint angles within {cmp_['max_abs_dq_rad']:.1e} rad, commands within "
                          f"{cmp_['max_abs_dcommand']:.1e} rad/s, clearances and deviations within "
                          f"{cmp_['max_rel_episode_value']:.1e} relative ({cmp_['episodes']} episodes) | - |")
+    if "home" in e:
+        home = e["home"]["cpu_per_20s"]["median"]
+        lines.append(f"| what an obstacle adds now: CPU per 20 simulated s beyond the `home` episode (modulation, "
+                     f"clearance queries, obstacle motion; `home`, {home:.3f} s, is about what an obstacle episode would cost with all of that free) | "
+                     + ", ".join(f"`{c}` {res['cpu_per_20s']['median'] - home:+.3f} s" for c, res in e.items()
+                                 if c.startswith("obstacle")) + " | - |")
     lines.append("| the same, CPU per 20 simulated s as a multiple of pybullet alone (same process; a yardstick "
                  "less sensitive to the machine's load) | "
                  + ", ".join(f"`{c}` {res['cpu_per_20s']['median'] / pb['cpu']['median']:.2f}x" for c, res in e.items())
@@ -415,7 +422,7 @@ def markdown(r: dict) -> str:
         f"({mod['steps']} steps, {mod['obstacle_voxels_median']:.0f} obstacle voxels) | 5 ms |",
         f"| the same, CPU time of the step (no preemption by other jobs) | "
         f"{mod['cpu_median_ms']:.3f} ms median, {mod['cpu_p95_ms']:.3f} ms p95, {mod['cpu_max_ms']:.2f} ms max | 5 ms |",
-        *([f"| the same steps with the numpy sum (before the kernel), CPU | "
+        *([f"| the same steps by numpy (before the kernels), CPU | "
            f"{r['modulation_numpy']['cpu_median_ms']:.3f} ms median ({r['modulation_numpy']['cpu_mean_ms']:.3f} ms mean, "
            f"kernel {mod['cpu_mean_ms']:.3f} ms mean), {r['modulation_numpy']['cpu_p95_ms']:.3f} ms p95 | - |"]
           if "modulation_numpy" in r else []),

@@ -299,26 +299,29 @@ def test_third_party_method_and_task_sweep_beside_builtins(toy_plugin, toy_task,
     assert "## PathError (m)" in variants and "Toy linear" in variants
 
 
-@pytest.mark.parametrize("method, absent, present", [
+@pytest.mark.parametrize("kind, method, absent, present", [
     # SEDS's and CLF-DM's compiled fields (the kernels module imports numba) come the same way
-    ("seds", ("sklearn", "numba", "lfdbench.methods.gmr.kernels"),
+    ("method", "seds", ("sklearn", "numba", "lfdbench.methods.gmr.kernels"),
      ("sklearn.mixture", "numba", "lfdbench.methods.gmr.kernels")),
-    ("clfdm", ("sklearn", "numba", "lfdbench.methods.gmr.kernels"),
+    ("method", "clfdm", ("sklearn", "numba", "lfdbench.methods.gmr.kernels"),
      ("sklearn.mixture", "numba", "lfdbench.methods.gmr.kernels")),
     # and DMP's compiled rhs
-    ("dmp", ("numba", "lfdbench.methods.dmp.kernels"),
+    ("method", "dmp", ("numba", "lfdbench.methods.dmp.kernels"),
      ("numba", "lfdbench.methods.dmp.kernels")),
+    # and a task's: the iiwa obstacle modulation's compiled sum and bookkeeping
+    ("task", "iiwa", ("numba", "lfdbench.tasks.iiwa.kernels"),
+     ("numba", "lfdbench.tasks.iiwa.kernels")),
 ])
-def test_preload_modules_stay_out_of_a_process_start_and_come_with_get_class(method, absent,
+def test_preload_modules_stay_out_of_a_process_start_and_come_with_get_class(kind, method, absent,
                                                                           present):
     """A plugin's ``preload`` (scikit-learn for SEDS, CLF-DM and LPV-DS; SEDS's and CLF-DM's
-    kernels; DMP's compiled integration) is not imported by discovering every plugin (what
+    kernels; DMP's compiled integration; the iiwa task's kernels) is not imported by discovering every plugin (what
     ``lfdbench list`` and the configs need), and is by ``get_class``, which resolves a plugin
     for a job (a sweep worker then holds it for its forked jobs)."""
     code = ("import sys\nfrom lfdbench import registry\n"
             "registry.loadable('method'); registry.loadable('task')\n"
             f"print('at_start', *[m in sys.modules for m in {absent!r}])\n"
-            f"registry.get_class('method', {method!r})\n"
+            f"registry.get_class({kind!r}, {method!r})\n"
             f"print('after_get_class', *[m in sys.modules for m in {present!r}])\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert out.returncode == 0, out.stderr

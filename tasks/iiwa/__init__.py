@@ -5,6 +5,7 @@ Modules: :mod:`.task` (the task class), :mod:`.scene` (pybullet world),
 (control loop, brake, stop rules), :mod:`.kinematics` (serial chain, forward
 kinematics, link volumes, IK for one pose), :mod:`.ikmap` (the Cartesian ->
 joint-space map, built and cached), :mod:`.modulation` (the obstacle term),
+:mod:`.kernels` (its compiled sum and bookkeeping),
 :mod:`.plots` (the figure) and :mod:`.tracking` (a reference field for checks).
 """
 
