@@ -87,7 +87,7 @@ def test_kernel_zero_term_and_nan_state_as_numpy():
         kernels.repulsion(np.zeros((1, 3)), columns[:3].copy(), counts, 10.0)
 
 
-def test_the_task_preloads_the_kernel_and_records_the_sum():
+def test_the_task_preloads_the_kernels():
     assert "lfdbench.tasks.iiwa.kernels" in IiwaPickPlace.preload
     assert kernels.NUMBA_VERSION and kernels.LOAD_SECONDS >= 0
 
