@@ -30,7 +30,22 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from lfdbench import numba_version
+
 from .ikmap import IKMap
+
+_KERNEL_JOINTS = 4  # the sampled joints :func:`.kernels.repulsion` takes (fewer: padded)
+_KERNELS: list = []  # the kernels module, imported on first use (it imports numba)
+
+
+def compiled_kernels():
+    """:mod:`.kernels`, imported once (the task's ``preload`` has a sweep worker import it
+    before it forks its jobs)."""
+    if not _KERNELS:
+        from . import kernels
+
+        _KERNELS.append(kernels)
+    return _KERNELS[0]
 
 
 class ObstacleModulation:
@@ -43,12 +58,17 @@ class ObstacleModulation:
         Strength of the modulation (> 0).
     r : float
         Decay exponent: each term has magnitude ``||x - j||^(1 - r)``.
+    compiled : bool
+        Keep the obstacle's configurations and sum ``h`` by the compiled kernels
+        (:mod:`.kernels`; the sum where the map samples at most 4 joints), else by numpy
+        (the reference; the benchmark and the tests switch it).
     """
 
-    def __init__(self, ik_map: IKMap, alpha: float, r: float):
+    def __init__(self, ik_map: IKMap, alpha: float, r: float, compiled: bool = True):
         self.ik_map = ik_map
         self.alpha = float(alpha)
         self.r = float(r)
+        self.compiled = bool(compiled)
         self._dims = np.asarray(ik_map.sampled, np.int64)
         # how many of the current obstacle voxels each configuration occupies, kept
         # incrementally: a moving obstacle changes only a few voxels per control step
@@ -111,7 +131,28 @@ class ObstacleModulation:
         if self._counts is None:
             self._counts = np.zeros(m.n_configs, np.int32)
             self._distinct = np.empty(0, np.int64)
-        counts = self._counts
+        if self._all_columns is None:  # once per map: a gather of columns beats one of rows
+            self._all_columns = np.ascontiguousarray(m.configs[:, self._dims].T, np.float64)
+        if self.compiled:
+            distinct, self._columns, weights = compiled_kernels().move_obstacle(
+                self._counts, np.asarray(m.indptr, np.int64), np.asarray(m.indices, np.int32),
+                self._voxels, voxels, self._distinct, self._all_columns)
+        else:
+            distinct = self._numpy_move(voxels)
+            self._columns = self._all_columns.take(distinct, axis=1)
+            weights = self._counts[distinct].astype(np.float64)
+        self._voxels, self._distinct = voxels, distinct
+        self._cache = (self._columns.T, weights)
+        n = len(distinct)
+        self._work = (np.empty((len(self._dims), n)), np.empty(n), np.empty(n), np.empty(n, bool))
+        self._input = given if self._answered(given) else None
+        return self._cache
+
+    def _numpy_move(self, voxels: np.ndarray) -> np.ndarray:
+        """The numpy reference of :func:`.kernels.move_obstacle`: update the counts from the
+        voxels before (``self._voxels``) to ``voxels`` (sorted, distinct); return the
+        configurations occupied now, sorted."""
+        m, counts = self.ik_map, self._counts
         entered, left = [], []
         # a voxel lists each configuration once, so fancy-index increments are exact
         for v in np.setdiff1d(voxels, self._voxels, assume_unique=True):
@@ -127,19 +168,15 @@ class ObstacleModulation:
             distinct = distinct[counts[distinct] > 0]
         if entered:  # disjoint from distinct and from each other (they had count 0)
             distinct = np.sort(np.concatenate([distinct] + [e.astype(np.int64) for e in entered]))
-        self._voxels, self._distinct = voxels, distinct
-        if self._all_columns is None:  # once per map: a gather of columns beats one of rows
-            self._all_columns = np.ascontiguousarray(m.configs[:, self._dims].T, np.float64)
-        self._columns = self._all_columns.take(distinct, axis=1)
-        self._cache = (self._columns.T, counts[distinct].astype(np.float64))
-        n = len(distinct)
-        self._work = (np.empty((len(self._dims), n)), np.empty(n), np.empty(n), np.empty(n, bool))
-        self._input = given if self._answered(given) else None
-        return self._cache
+        return distinct
 
     # -- the field -------------------------------------------------------------
     def repulsion(self, X: np.ndarray, voxels: np.ndarray) -> np.ndarray:
         """``h(t, X)`` for the obstacle voxels at time t.
+
+        Summed by the compiled kernel (:func:`.kernels.repulsion`) while :attr:`compiled`
+        and the map samples at most 4 joints, else by the numpy reference
+        (:meth:`_numpy_repulsion`); the two agree to rounding.
 
         Parameters
         ----------
@@ -157,21 +194,41 @@ class ObstacleModulation:
         out = np.zeros_like(X2)
         _, counts = self.obstacle_configurations(voxels)
         if len(counts):
-            columns = self._columns  # (n_sampled, n_distinct)
-            diff, dist2, square, hit = self._work  # written in place: no allocation per step
-            for i, x in enumerate(X2):
-                np.subtract(x[self._dims, None], columns, out=diff)
-                np.multiply(diff[0], diff[0], out=dist2)
-                for row in diff[1:]:
-                    dist2 += np.multiply(row, row, out=square)
-                dist = np.sqrt(dist2, out=dist2)
-                np.greater(dist, 0, out=hit)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    scale = np.divide(counts, np.power(dist, self.r, out=dist), out=dist)
-                if not hit.all():  # a term with x == j is 0/0: it contributes nothing
-                    scale[~hit] = 0.0
-                out[i, self._dims] = diff @ scale
+            if self.compiled and len(self._dims) <= _KERNEL_JOINTS:
+                out[:, self._dims] = self._compiled_repulsion(X2, counts)
+            else:
+                self._numpy_repulsion(X2, counts, out)
         return out[0] if single else out
+
+    def _compiled_repulsion(self, X2: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """The sum by the kernel, shape (n_points, n_sampled); fewer than 4 sampled joints
+        are padded with zeros (which add exactly 0 to every distance)."""
+        kernels = compiled_kernels()
+        n_sampled = len(self._dims)
+        columns = self._columns  # (n_sampled, n_distinct), C-ordered
+        states = np.zeros((len(X2), _KERNEL_JOINTS))
+        states[:, :n_sampled] = X2[:, self._dims]
+        if n_sampled < _KERNEL_JOINTS:
+            columns = np.vstack([columns, np.zeros((_KERNEL_JOINTS - n_sampled, columns.shape[1]))])
+        return kernels.repulsion(states, columns, counts, self.r)[:, :n_sampled]
+
+    def _numpy_repulsion(self, X2: np.ndarray, counts: np.ndarray, out: np.ndarray) -> None:
+        """The reference sum in numpy, row by row, into the sampled joints of ``out``
+        (n_points, n_dims); ``counts`` from :meth:`obstacle_configurations` (non-empty)."""
+        columns = self._columns  # (n_sampled, n_distinct)
+        diff, dist2, square, hit = self._work  # written in place: no allocation per step
+        for i, x in enumerate(X2):
+            np.subtract(x[self._dims, None], columns, out=diff)
+            np.multiply(diff[0], diff[0], out=dist2)
+            for row in diff[1:]:
+                dist2 += np.multiply(row, row, out=square)
+            dist = np.sqrt(dist2, out=dist2)
+            np.greater(dist, 0, out=hit)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                scale = np.divide(counts, np.power(dist, self.r, out=dist), out=dist)
+            if not hit.all():  # a term with x == j is 0/0: it contributes nothing
+                scale[~hit] = 0.0
+            out[i, self._dims] = diff @ scale
 
     def __call__(self, velocity: np.ndarray, X: np.ndarray, voxels: np.ndarray) -> np.ndarray:
         """The modulated velocity ``f(x) + alpha h(t, x)`` given ``velocity = f(x)``."""
@@ -184,6 +241,16 @@ class ObstacleModulation:
             X = np.atleast_2d(np.asarray(X, float))
             return self(field(X), X, voxels_at(t))
         return f_tilde
+
+    def summed_by(self) -> str:
+        """What keeps the obstacle's configurations and sums ``h``: the compiled kernels
+        (with numba's version) or numpy."""
+        if not self.compiled:
+            return "numpy"
+        where = f"tasks/iiwa/kernels.py (numba {numba_version()})"
+        if len(self._dims) > _KERNEL_JOINTS:
+            return f"configurations: {where}; sum: numpy"
+        return f"compiled: {where}; the sum equal to numpy's to rounding"
 
     def settings(self) -> dict:
         """alpha, r and the map they refer to (JSON-serialisable)."""
