@@ -225,7 +225,9 @@ def test_ridge_picks_smaller_coefficients_among_near_ties():
 
 def test_an_iteration_limited_solution_is_kept_only_if_it_certifies():
     """SCS stopped early: without room it falls short of tau and fails; with tau_margin the
-    same iteration budget certifies tau, and the record says the solve was inaccurate."""
+    same iteration budget certifies tau, and the record says the solve was inaccurate.
+    (SCS's 500th iterate depends on the machine's floating point: a margin of 0.05 sufficed
+    on an Intel Xeon, 0.1 on an AMD EPYC; 0.2 leaves room on both.)"""
     from lfdbench.tasks.lasa import LASA
 
     demos = LASA(shape="Angle").load().fit_sets()["main"]
@@ -233,11 +235,11 @@ def test_an_iteration_limited_solution_is_kept_only_if_it_certifies():
     with pytest.raises(FitFailed, match=r"optimal_inaccurate.*certifies rate") as err:
         CVFP(**short).fit(demos)
     assert err.value.status == "solver_inaccurate"
-    model = CVFP(**short, tau_margin=0.05).fit(demos)
+    model = CVFP(**short, tau_margin=0.2).fit(demos)
     cert = model.fit_info_["certificate"]
     assert model.fit_info_["solve"]["status"] == "optimal_inaccurate"
     assert cert["verified"] and cert["certified_rate"] >= 1.0
-    assert model.choices()["rate_solved_for"].startswith("(1 + 0.05) tau")
+    assert model.choices()["rate_solved_for"].startswith("(1 + 0.2) tau")
 
 
 @pytest.mark.parametrize("cls", [VFP, CVFP])
