@@ -401,6 +401,30 @@ def _import_before_fork(spec: JobSpec, job_cfg: dict):
             _draw_once()
     except Exception:
         pass
+    _freeze_imported()
+
+
+_frozen_at = [0]  # len(sys.modules) when this process last froze its objects
+
+
+def _freeze_imported():
+    """Exempt what is loaded now (modules, compiled kernels, caches) from the garbage
+    collector's full passes, once per batch of new imports.
+
+    A sweep worker holds ~300,000 objects once the plugins, numba, scipy and matplotlib are
+    in; every full collection walks them all (0.18 s CPU, measured with the paper's five
+    methods loaded), and joblib's worker runs one after each job, the forked job itself
+    whenever its allocations trigger one. Frozen (``gc.freeze``, after a collection so that
+    no garbage is frozen), they are skipped; they live as long as the process anyway.
+    Freezing again only after new imports keeps the
+    objects of a job's own short-lived configuration out of the frozen set.
+    """
+    import gc
+
+    if len(sys.modules) > _frozen_at[0]:
+        gc.collect()
+        gc.freeze()
+        _frozen_at[0] = len(sys.modules)
 
 
 _drawn = []

@@ -1586,3 +1586,22 @@ def test_import_before_fork_imports_the_jobs_plugins_in_the_parent(monkeypatch):
         for m in names.values():
             sys.modules.pop(m, None)
         registry._load_entry_point.cache_clear()
+
+
+def test_a_sweep_worker_freezes_what_it_imported_before_forking(fakes, monkeypatch):
+    # gc.freeze after the imports: the garbage collector's full passes (joblib runs one after
+    # every job) skip them; frozen again only once new modules came in
+    import gc
+
+    monkeypatch.setattr(runner, "_drawn", [True])
+    monkeypatch.setattr(runner, "_frozen_at", [0])
+    frozen = []
+    monkeypatch.setattr(gc, "freeze", lambda: frozen.append(len(sys.modules)))
+    spec = runner.JobSpec.from_config(cfg())
+    runner._import_before_fork(spec, {})
+    assert frozen == [len(sys.modules)]
+    runner._import_before_fork(spec, {})  # nothing new imported: not frozen again
+    assert len(frozen) == 1
+    monkeypatch.setitem(sys.modules, "lfdbench_test_new_module", object())
+    runner._import_before_fork(spec, {})
+    assert len(frozen) == 2
