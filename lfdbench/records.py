@@ -464,8 +464,26 @@ def environment_info() -> dict:
         "processor": _cpu_model(),
         "cpu_count": os.cpu_count(),
         "packages": versions,
+        "blas": blas_info(),
         "git": git_commit(),
     }
+
+
+def blas_info() -> dict:
+    """The BLAS libraries loaded (numpy's, scipy's) and the kernel set each runs.
+
+    OpenBLAS picks its kernels for the CPU when it loads (or takes ``$OPENBLAS_CORETYPE``),
+    and the kernels sum in their own orders: SEDS's and CLF-DM's fits are non-convex and
+    end elsewhere with another kernel set (on LASA, SkylakeX's and Haswell's kernels on one
+    machine give different fits), so the record names it.
+    """
+    from threadpoolctl import threadpool_info
+
+    libraries = [{"api": lib.get("internal_api"), "version": lib.get("version"),
+                  "architecture": lib.get("architecture"),
+                  "library": Path(lib.get("filepath") or "").name}
+                 for lib in threadpool_info() if lib.get("user_api") == "blas"]
+    return {"OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"), "libraries": libraries}
 
 
 def machine_summary(packages: tuple[str, ...] = ()) -> dict:

@@ -1605,3 +1605,21 @@ def test_a_sweep_worker_freezes_what_it_imported_before_forking(fakes, monkeypat
     monkeypatch.setitem(sys.modules, "lfdbench_test_new_module", object())
     runner._import_before_fork(spec, {})
     assert len(frozen) == 2
+
+
+def test_the_record_names_the_blas_kernels_the_fit_ran_on(monkeypatch):
+    # OpenBLAS chooses its kernel set per CPU (or from $OPENBLAS_CORETYPE), and SEDS's and
+    # CLF-DM's fits depend on it: the environment says which one each library runs
+    import numpy as np  # noqa: F401  (loads numpy's OpenBLAS)
+    import scipy.linalg  # noqa: F401  (and scipy's)
+
+    from lfdbench.records import blas_info
+
+    monkeypatch.setenv("OPENBLAS_CORETYPE", "Haswell")
+    info = blas_info()
+    assert info["OPENBLAS_CORETYPE"] == "Haswell"
+    assert info["libraries"], "numpy's BLAS is loaded"
+    for lib in info["libraries"]:
+        assert sorted(lib) == ["api", "architecture", "library", "version"]
+        assert lib["api"] and lib["library"]
+    assert "blas" in environment_info() and json.dumps(environment_info())
