@@ -12,6 +12,16 @@ for a in "$@"; do
   if [[ "$a" == "--publish" ]]; then publish=1; else args+=("$a"); fi
 done
 python3 -m pip install --quiet -e .
+# OpenBLAS picks its kernels per CPU (or from $OPENBLAS_CORETYPE), and SEDS's and CLF-DM's fits
+# end elsewhere with other kernels: results/ was made with the SkylakeX ones (AVX-512), so
+# they are used wherever the CPU has them (run records name the kernels: environment.blas)
+if grep -qw avx512f /proc/cpuinfo 2>/dev/null && grep -qw avx512bw /proc/cpuinfo &&
+   grep -qw avx512dq /proc/cpuinfo && grep -qw avx512vl /proc/cpuinfo; then
+  export OPENBLAS_CORETYPE=SkylakeX
+else
+  echo "no AVX-512 here: OpenBLAS runs other kernels than results/ was made with;" \
+       "SEDS and CLF-DM may differ from results/paper_table1 (the records name the kernels)"
+fi
 lfdbench +experiment=paper_table1 output_root=outputs force=true "${args[@]}"
 if [[ $publish == 1 ]]; then
   lfdbench publish outputs/paper_table1 results/paper_table1
