@@ -27,7 +27,7 @@ import numpy as np
 from scipy.integrate import RK45
 from scipy.integrate._ivp import rk as _rk
 
-from .compiled import import_numba, njit
+from .compiled import cfunc, field_signatures, import_numba, njit
 from .compiled import numba_cache_folder as cache_folder  # noqa: F401  (named in run records)
 
 NUMBA_VERSION = import_numba().__version__
@@ -48,30 +48,41 @@ END_GOAL, END_DIVERGED, END_NONFINITE_STATE, END_NONFINITE_VELOCITY = 1, 2, 3, 4
 GAVE_UP_NONE, GAVE_UP_STALLED, GAVE_UP_TOO_SMALL = 0, 1, 2
 
 _jit = njit()
+_inner = njit(cache=False)  # compiled into the cached kernels that call it
 
 
-@_jit
-def _field(y, k, n, E, C, degree, in_scale, out_scale, V, bad, powers):
-    """Velocities of the ``k`` rows of the flat state ``y`` into ``V``; a row whose velocity
-    is not finite gets zeros and ``bad[r] = True`` (as ``_march``'s ``rhs`` freezes it)."""
+@_inner
+def _polynomial_point(y, at, n, E, C, degree, in_scale, out_scale, powers, out, out_at):
+    """The polynomial field at the state ``y[at:at + n]`` into ``out[out_at:out_at + n]``
+    (``powers`` (n, degree + 1): scratch, left holding the powers of ``y / in_scale``)."""
     n_terms = E.shape[0]
-    for r in range(k):
-        for j in range(n):
-            xj = y[r * n + j] / in_scale
-            powers[j, 0] = 1.0
-            for p in range(1, degree + 1):
-                powers[j, p] = powers[j, p - 1] * xj
+    for j in range(n):
+        xj = y[at + j] / in_scale
+        powers[j, 0] = 1.0
+        for p in range(1, degree + 1):
+            powers[j, p] = powers[j, p - 1] * xj
+    for a in range(n):
+        out[out_at + a] = 0.0
+    for t in range(n_terms):
+        z = powers[0, E[t, 0]]
+        for j in range(1, n):
+            z = z * powers[j, E[t, j]]
         for a in range(n):
-            V[r * n + a] = 0.0
-        for t in range(n_terms):
-            z = powers[0, E[t, 0]]
-            for j in range(1, n):
-                z = z * powers[j, E[t, j]]
-            for a in range(n):
-                V[r * n + a] += C[t, a] * z
+            out[out_at + a] += C[t, a] * z
+    for a in range(n):
+        out[out_at + a] = out_scale * out[out_at + a]
+
+
+@_inner
+def _field(y, k, n, field, floats, ints, V, bad):
+    """Velocities of the ``k`` rows of the flat state ``y`` into ``V`` by the compiled
+    ``field`` (a cfunc of :func:`lfdbench.compiled.field_signatures`); a row whose velocity
+    is not finite gets zeros and ``bad[r] = True`` (as ``_march``'s ``rhs`` freezes it)."""
+    N = k * n
+    field(y[:N].reshape((k, n)), floats, ints, V[:N].reshape((k, n)))
+    for r in range(k):
         finite = True
         for a in range(n):
-            V[r * n + a] = out_scale * V[r * n + a]
             if not np.isfinite(V[r * n + a]):
                 finite = False
         bad[r] = not finite
@@ -115,7 +126,105 @@ def _next_up_gap(t):
 
 
 @_jit
-def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, atol,
+def take_step(cur_rows, k, n, hit, t_old, t_new, y, y_new, S, j0, tt, goal, goal_radius, bound,
+              xs, n_kept, active, t_end, x_end, codes, code_t):
+    """``_State.take_step`` for one accepted step of the batch ``cur_rows[:k]`` (shared by the
+    compiled solvers): records the samples, ends the rows that reach the goal ball, leave the
+    bound or were ``hit`` (a non-finite velocity in the step), and returns how many ended.
+
+    Parameters
+    ----------
+    cur_rows : int64 array, shape (>= k,)
+        The ``_State`` row of each batch row.
+    hit : bool array, shape (>= k,)
+    y, y_new : array, shape (>= k * n,)
+        The batch's states (row-major, ``n`` a row) at ``t_old`` and ``t_new``.
+    S : array, shape (k, m, n)
+        The step's dense output at the sample times ``tt[j0:j0 + m]`` (the last one ``y_new``
+        itself if it falls on ``t_new``).
+    goal_radius : float
+        Negative: no goal ball.
+
+    The ends go into the ``_State`` arrays and ``codes`` / ``code_t`` (see :func:`march`).
+    """
+    m = S.shape[1]
+    has_goal = goal_radius >= 0.0
+    n_ended = 0
+    for r in range(k):
+        i = cur_rows[r]
+        if hit[r]:
+            codes[i] = END_NONFINITE_VELOCITY
+            code_t[i, 0], code_t[i, 1] = t_old, t_new
+            active[i] = False
+            t_end[i] = t_old
+            for j in range(n):
+                x_end[i, j] = y[r * n + j]
+            n_ended += 1
+            continue
+        n_ok = m
+        g = -1
+        for q in range(m):
+            jj = j0 + q
+            finite = True
+            sq = 0.0
+            for j in range(n):
+                if not np.isfinite(S[r, q, j]):
+                    finite = False
+                sq += S[r, q, j] * S[r, q, j]
+            if not (finite and np.sqrt(sq) <= bound):
+                n_ok = q
+                break
+            for j in range(n):
+                xs[i, jj, j] = S[r, q, j]
+            if has_goal:
+                dg = 0.0
+                for j in range(n):
+                    dj = S[r, q, j] - goal[j]
+                    dg += dj * dj
+                if np.sqrt(dg) <= goal_radius:
+                    g = q + 1
+                    break
+        if g > 0:
+            n_kept[i] = j0 + g
+            codes[i] = END_GOAL
+            active[i] = False
+            n_ended += 1
+            continue
+        n_kept[i] = j0 + n_ok
+        end_finite = True
+        sq = 0.0
+        for j in range(n):
+            v = y_new[r * n + j]
+            if not np.isfinite(v):
+                end_finite = False
+            sq += v * v
+        end_ok = end_finite and np.sqrt(sq) <= bound
+        if n_ok < m or not end_ok:
+            if n_ok:
+                t_end[i] = tt[j0 + n_ok - 1]
+                for j in range(n):
+                    x_end[i, j] = xs[i, j0 + n_ok - 1, j]
+            else:
+                t_end[i] = t_old
+                for j in range(n):
+                    x_end[i, j] = y[r * n + j]
+            if n_ok < m:
+                bad_finite = True
+                for j in range(n):
+                    if not np.isfinite(S[r, n_ok, j]):
+                        bad_finite = False
+                code_t[i, 0] = tt[j0 + n_ok]
+            else:
+                bad_finite = end_finite
+                code_t[i, 0] = t_new
+            codes[i] = END_DIVERGED if bad_finite else END_NONFINITE_STATE
+            active[i] = False
+            n_ended += 1
+    return n_ended
+
+
+@_jit
+def march(field, floats, ints, tt, b, rows, t0, Y0, budget, rtol, atol,
           goal, goal_radius, bound, xs, n_kept, active, t_end, x_end, codes, code_t,
           A, Bw, Cn, Ew, P, n_stages, error_exponent, safety, min_factor, max_factor):
     """One window of ``_march`` for the batch ``rows`` from ``(t0, Y0)`` to ``tt[b]``.
@@ -130,7 +239,6 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
     n = Y0.shape[1]
     k = rows.size
     t_bound = tt[b]
-    has_goal = goal_radius >= 0.0
     cur_rows = rows.copy()
     y = np.empty(k * n)
     for r in range(k):
@@ -142,7 +250,6 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
     y_new = np.empty(k * n)
     bad = np.zeros(k, np.bool_)
     hit = np.zeros(k, np.bool_)
-    powers = np.empty((n, degree + 1))
     Q = np.empty((k * n, 4))
     t_cur = t0
     h_carry = -1.0  # no step size to carry yet (scipy: select_initial_step)
@@ -153,7 +260,7 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
         calls += 1
         if calls > budget:
             return GAVE_UP_STALLED, k, cur_rows, t_cur, y[:N].reshape(k, n).copy()
-        _field(y, k, n, E, C, degree, in_scale, out_scale, V, bad, powers)
+        _field(y, k, n, field, floats, ints, V, bad)
         f = V[:N].copy()
         if h_carry > 0.0:
             h_abs = _pymin(h_carry, t_bound - t_cur)
@@ -171,7 +278,7 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
             calls += 1
             if calls > budget:
                 return GAVE_UP_STALLED, k, cur_rows, t_cur, y[:N].reshape(k, n).copy()
-            _field(y1, k, n, E, C, degree, in_scale, out_scale, V, bad, powers)
+            _field(y1, k, n, field, floats, ints, V, bad)
             d2 = _rms((V[:N] - f) / scale) / h0
             if d1 <= 1e-15 and d2 <= 1e-15:
                 h1 = _pymax(1e-6, h0 * 1e-3)
@@ -211,7 +318,7 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
                     calls += 1
                     if calls > budget:
                         return GAVE_UP_STALLED, k, cur_rows, t_old, y[:N].reshape(k, n).copy()
-                    _field(ys, k, n, E, C, degree, in_scale, out_scale, V, bad, powers)
+                    _field(ys, k, n, field, floats, ints, V, bad)
                     for i in range(N):
                         K[s, i] = V[i]
                     for r in range(k):
@@ -224,7 +331,7 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
                 calls += 1
                 if calls > budget:
                     return GAVE_UP_STALLED, k, cur_rows, t_old, y[:N].reshape(k, n).copy()
-                _field(y_new, k, n, E, C, degree, in_scale, out_scale, V, bad, powers)
+                _field(y_new, k, n, field, floats, ints, V, bad)
                 for i in range(N):
                     K[n_stages, i] = V[i]
                 for r in range(k):
@@ -254,6 +361,7 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
             j0 = np.searchsorted(tt, t_old, side="right")
             j1 = min(np.searchsorted(tt, t_new, side="right"), b + 1)
             m = j1 - j0
+            S = np.empty((k, m, n))
             if m > 0:
                 for i in range(N):
                     for c in range(4):
@@ -261,89 +369,23 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
                         for q in range(n_stages + 1):
                             acc += K[q, i] * P[q, c]
                         Q[i, c] = acc
-            n_ended = 0
-            for r in range(k):
-                i = cur_rows[r]
-                if hit[r]:
-                    codes[i] = END_NONFINITE_VELOCITY
-                    code_t[i, 0], code_t[i, 1] = t_old, t_new
-                    active[i] = False
-                    t_end[i] = t_old
-                    for j in range(n):
-                        x_end[i, j] = y[r * n + j]
-                    n_ended += 1
-                    continue
-                n_ok = m
-                g = -1
-                for q in range(m):
-                    jj = j0 + q
-                    if q == m - 1 and tt[jj] == t_new:
-                        for j in range(n):
-                            ys[j] = y_new[r * n + j]
-                    else:
-                        x = (tt[jj] - t_old) / h
-                        for j in range(n):
-                            ii = r * n + j
-                            p2 = x * x
-                            p3 = p2 * x
-                            ys[j] = h * (Q[ii, 0] * x + Q[ii, 1] * p2 + Q[ii, 2] * p3
-                                         + Q[ii, 3] * (p3 * x)) + y[ii]
-                    finite = True
-                    sq = 0.0
-                    for j in range(n):
-                        if not np.isfinite(ys[j]):
-                            finite = False
-                        sq += ys[j] * ys[j]
-                    if not (finite and np.sqrt(sq) <= bound):
-                        n_ok = q
-                        break
-                    for j in range(n):
-                        xs[i, jj, j] = ys[j]
-                    if has_goal:
-                        dg = 0.0
-                        for j in range(n):
-                            dj = ys[j] - goal[j]
-                            dg += dj * dj
-                        if np.sqrt(dg) <= goal_radius:
-                            g = q + 1
-                            break
-                if g > 0:
-                    n_kept[i] = j0 + g
-                    codes[i] = END_GOAL
-                    active[i] = False
-                    n_ended += 1
-                    continue
-                n_kept[i] = j0 + n_ok
-                end_finite = True
-                sq = 0.0
-                for j in range(n):
-                    v = y_new[r * n + j]
-                    if not np.isfinite(v):
-                        end_finite = False
-                    sq += v * v
-                end_ok = end_finite and np.sqrt(sq) <= bound
-                if n_ok < m or not end_ok:
-                    if n_ok:
-                        t_end[i] = tt[j0 + n_ok - 1]
-                        for j in range(n):
-                            x_end[i, j] = xs[i, j0 + n_ok - 1, j]
-                    else:
-                        t_end[i] = t_old
-                        for j in range(n):
-                            x_end[i, j] = y[r * n + j]
-                    if n_ok < m:
-                        # ys holds the offending sample
-                        bad_finite = True
-                        for j in range(n):
-                            if not np.isfinite(ys[j]):
-                                bad_finite = False
-                        code_t[i, 0] = tt[j0 + n_ok]
-                    else:
-                        bad_finite = end_finite
-                        code_t[i, 0] = t_new
-                    codes[i] = END_DIVERGED if bad_finite else END_NONFINITE_STATE
-                    active[i] = False
-                    n_ended += 1
+                for r in range(k):
+                    for q in range(m):
+                        jj = j0 + q
+                        if q == m - 1 and tt[jj] == t_new:
+                            for j in range(n):
+                                S[r, q, j] = y_new[r * n + j]
+                        else:
+                            x = (tt[jj] - t_old) / h
+                            for j in range(n):
+                                ii = r * n + j
+                                p2 = x * x
+                                p3 = p2 * x
+                                S[r, q, j] = h * (Q[ii, 0] * x + Q[ii, 1] * p2 + Q[ii, 2] * p3
+                                                  + Q[ii, 3] * (p3 * x)) + y[ii]
+            n_ended = take_step(cur_rows, k, n, hit, t_old, t_new, y, y_new, S, j0, tt, goal,
+                                goal_radius, bound, xs, n_kept, active, t_end, x_end, codes,
+                                code_t)
             t_cur = t_new
             if t_cur >= t_bound:
                 return GAVE_UP_NONE, 0, cur_rows, t_cur, y[:0].reshape(0, n).copy()
@@ -371,7 +413,7 @@ def march(E, C, degree, in_scale, out_scale, tt, b, rows, t0, Y0, budget, rtol, 
 
 
 @_jit
-def march_windows(E, C, degree, in_scale, out_scale, tt, edges, w0, stiff, budget, rtol, atol,
+def march_windows(field, floats, ints, tt, edges, w0, stiff, budget, rtol, atol,
                   goal, goal_radius, bound, xs, n_kept, active, t_end, x_end, codes, code_t,
                   A, Bw, Cn, Ew, P, n_stages, error_exponent, safety, min_factor, max_factor):
     """:func:`march` over the windows ``w0, w0 + 1, ...`` of ``integrate_field`` (window ``w``
@@ -395,7 +437,7 @@ def march_windows(E, C, degree, in_scale, out_scale, tt, edges, w0, stiff, budge
             for j in range(n):
                 Y0[r, j] = xs[rows[r], a, j]
         gave_up, n_left, rows_left, t_at, Y_at = march(
-            E, C, degree, in_scale, out_scale, tt, b, rows, tt[a], Y0, budget, rtol, atol,
+            field, floats, ints, tt, b, rows, tt[a], Y0, budget, rtol, atol,
             goal, goal_radius, bound, xs, n_kept, active, t_end, x_end, codes, code_t,
             A, Bw, Cn, Ew, P, n_stages, error_exponent, safety, min_factor, max_factor)
         if gave_up != GAVE_UP_NONE:
@@ -408,23 +450,90 @@ def evaluate(E, C, degree, in_scale, out_scale, X):
     """The polynomial field at states ``X`` (n_points, n_dims), non-finite values kept."""
     N, n = X.shape
     out = np.empty((N, n))
-    n_terms = E.shape[0]
     powers = np.empty((n, degree + 1))
     for r in range(N):
+        _polynomial_point(X[r], 0, n, E, C, degree, in_scale, out_scale, powers, out[r], 0)
+    return out
+
+
+def pack_polynomial(E, C, in_scale, out_scale) -> tuple[np.ndarray, np.ndarray]:
+    """A polynomial's numbers as the ``floats`` and ``ints`` of :func:`polynomial_field`:
+    ``[in_scale, out_scale, C...]`` and ``[degree, n_terms, E...]`` (row-major)."""
+    E = np.asarray(E, np.int64)
+    floats = np.concatenate([[float(in_scale), float(out_scale)], np.asarray(C, float).ravel()])
+    ints = np.concatenate([[int(E.sum(axis=1).max()), E.shape[0]], E.ravel()]).astype(np.int64)
+    return floats, ints
+
+
+_FIELD_SIGNATURE, _JACOBIAN_SIGNATURE = field_signatures()
+
+
+@cfunc(_FIELD_SIGNATURE)
+def _polynomial_cfield(X, floats, ints, out):
+    k, n = X.shape
+    degree, n_terms = ints[0], ints[1]
+    E = ints[2:2 + n_terms * n].reshape((n_terms, n))
+    C = floats[2:2 + n_terms * n].reshape((n_terms, n))
+    powers = np.empty((n, degree + 1))
+    for r in range(k):
+        _polynomial_point(X[r], 0, n, E, C, degree, floats[0], floats[1], powers, out[r], 0)
+
+
+@cfunc(_JACOBIAN_SIGNATURE)
+def _polynomial_cjacobian(X, floats, ints, out):
+    # d/du_j of prod_i u_i^E[t, i] is E[t, j] u_j^(E[t, j] - 1) prod_(i != j) u_i^E[t, i]
+    k, n = X.shape
+    degree, n_terms = ints[0], ints[1]
+    E = ints[2:2 + n_terms * n].reshape((n_terms, n))
+    C = floats[2:2 + n_terms * n].reshape((n_terms, n))
+    in_scale, out_scale = floats[0], floats[1]
+    powers = np.empty((n, degree + 1))
+    for r in range(k):
         for j in range(n):
             xj = X[r, j] / in_scale
             powers[j, 0] = 1.0
             for p in range(1, degree + 1):
                 powers[j, p] = powers[j, p - 1] * xj
         for a in range(n):
-            acc = 0.0
-            for t in range(n_terms):
-                z = powers[0, E[t, 0]]
-                for j in range(1, n):
-                    z = z * powers[j, E[t, j]]
-                acc += C[t, a] * z
-            out[r, a] = out_scale * acc
-    return out
+            for j in range(n):
+                out[r, a, j] = 0.0
+        for t in range(n_terms):
+            for j in range(n):
+                e = E[t, j]
+                if e == 0:
+                    continue
+                z = e * powers[j, e - 1]
+                for i in range(n):
+                    if i != j:
+                        z = z * powers[i, E[t, i]]
+                for a in range(n):
+                    out[r, a, j] += C[t, a] * z
+        for a in range(n):
+            for j in range(n):
+                out[r, a, j] *= out_scale / in_scale
+
+
+@_jit
+def evaluate_compiled(field, jacobian, floats, ints, X):
+    """A compiled field and its Jacobian at the states ``X`` (k, n): ``(V, J)``, shapes
+    (k, n) and (k, n, n) (:meth:`lfdbench.integrate.CompiledField.evaluate`)."""
+    k, n = X.shape
+    V = np.empty((k, n))
+    J = np.empty((k, n, n))
+    field(X, floats, ints, V)
+    jacobian(X, floats, ints, J)
+    return V, J
+
+
+def polynomial_field():
+    """The compiled polynomial field of :func:`pack_polynomial`'s numbers (a cfunc of
+    :func:`lfdbench.compiled.field_signatures`)."""
+    return _polynomial_cfield
+
+
+def polynomial_jacobian():
+    """Its Jacobian, likewise."""
+    return _polynomial_cjacobian
 
 
 _WARM: dict = {}
@@ -436,12 +545,13 @@ def warm_up() -> float:
     if _WARM:
         return 0.0
     start = time.perf_counter()
-    E = np.array([[0, 0], [1, 0], [0, 1]], dtype=np.int64)
-    C = np.array([[0.0, 0.0], [-1.0, 0.0], [0.0, -1.0]])
+    floats, ints = pack_polynomial(np.array([[0, 0], [1, 0], [0, 1]]),
+                                   np.array([[0.0, 0.0], [-1.0, 0.0], [0.0, -1.0]]), 1.0, 1.0)
     tt = np.linspace(0.0, 1.0, 5)
     xs = np.full((1, 5, 2), np.nan)
     xs[0, 0] = 1.0
-    run_windows(E, C, 1, 1.0, 1.0, tt, np.array([0, 2, 4]), 0, np.zeros(1, np.bool_), 100, 1e-6,
+    run_windows(_polynomial_cfield, floats, ints, tt, np.array([0, 2, 4]), 0,
+                np.zeros(1, np.bool_), 100, 1e-6,
                 1e-6, np.zeros(2), 0.1, np.inf, xs, np.ones(1, np.int64), np.ones(1, np.bool_),
                 np.zeros(1), np.zeros((1, 2)), np.zeros(1, np.int64), np.zeros((1, 2)))
     _WARM["seconds"] = time.perf_counter() - start
@@ -453,10 +563,18 @@ def warm_up_seconds() -> float | None:
     return _WARM.get("seconds")
 
 
-def run_windows(E, C, degree, in_scale, out_scale, tt, edges, w0, stiff, budget, rtol, atol, goal,
+def run_march(field, floats, ints, tt, b, rows, t0, Y0, budget, rtol, atol, goal,
+              goal_radius, bound, xs, n_kept, active, t_end, x_end, codes, code_t):
+    """:func:`march` with scipy's RK45 tableau and controller constants."""
+    return march(field, floats, ints, tt, b, rows, t0, Y0, budget, rtol, atol, goal,
+                 goal_radius, bound, xs, n_kept, active, t_end, x_end, codes, code_t, _A, _B, _C,
+                 _E, _P, _N_STAGES, _ERROR_EXPONENT, _SAFETY, _MIN_FACTOR, _MAX_FACTOR)
+
+
+def run_windows(field, floats, ints, tt, edges, w0, stiff, budget, rtol, atol, goal,
                 goal_radius, bound, xs, n_kept, active, t_end, x_end, codes, code_t):
     """:func:`march_windows` with scipy's RK45 tableau and controller constants."""
-    return march_windows(E, C, degree, in_scale, out_scale, tt, edges, w0, stiff, budget, rtol,
+    return march_windows(field, floats, ints, tt, edges, w0, stiff, budget, rtol,
                          atol, goal, goal_radius, bound, xs, n_kept, active, t_end, x_end, codes,
                          code_t, _A, _B, _C, _E, _P, _N_STAGES, _ERROR_EXPONENT, _SAFETY,
                          _MIN_FACTOR, _MAX_FACTOR)

@@ -174,6 +174,42 @@ def _check_rollout(ctx: _Context) -> str:
     return f"statuses {[tr.status for tr in trajs]}"
 
 
+def _check_compiled_hooks(ctx: _Context) -> str:
+    """The optional hooks the integrator trusts (``jacobian``, ``polynomial``,
+    ``compiled_field``) compute what ``predict`` does, to rounding."""
+    hooks = [h for h in ("jacobian", "polynomial", "compiled_field")
+             if callable(getattr(ctx.cls, h, None))]
+    if not hooks:
+        return "none defined"
+    model = ctx.fitted()
+    X = np.vstack([d.x[::20] for d in ctx.demos])
+    V = np.asarray(model.predict(X), float)
+    scale = max(float(np.abs(V).max()), 1e-12)
+
+    def close(a, b, what):
+        err = float(np.abs(np.asarray(a, float) - b).max()) / scale
+        assert err <= 1e-9, f"{what} differs from predict's by {err:.3g} (relative)"
+
+    J = None
+    if "jacobian" in hooks:
+        J = np.asarray(model.jacobian(X), float)
+        assert J.shape == (len(X), 2, 2), f"jacobian returned shape {J.shape}"
+        h = 1e-6 * max(float(np.abs(X).max()), 1.0)
+        fd = np.stack([(model.predict(X + h * e) - model.predict(X - h * e)) / (2 * h)
+                       for e in np.eye(2)], axis=2)
+        err = float(np.abs(J - fd).max()) / max(float(np.abs(fd).max()), 1e-12)
+        assert err <= 1e-4, f"jacobian differs from predict's central differences by {err:.3g}"
+    if "polynomial" in hooks:
+        close(model.polynomial()(X), V, "polynomial()")
+    if "compiled_field" in hooks:
+        Vc, Jc = model.compiled_field().evaluate(X)
+        close(Vc, V, "compiled_field()'s field")
+        if J is not None:
+            err = float(np.abs(Jc - J).max()) / max(float(np.abs(J).max()), 1e-12)
+            assert err <= 1e-9, f"compiled_field()'s Jacobian differs from jacobian's by {err:.3g}"
+    return f"{', '.join(hooks)} agree with predict on {len(X)} states"
+
+
 def _check_save_load(ctx: _Context) -> str:
     model = ctx.fitted()
     with tempfile.TemporaryDirectory() as tmp:
@@ -259,6 +295,7 @@ METHOD_CHECKS: list[tuple[str, Callable[[_Context], str]]] = [
     ("fit returns self, learns attributes_", _check_fit_returns_self),
     ("predict is vectorised and finite", _check_predict),
     ("rollout returns one Trajectory per start", _check_rollout),
+    ("jacobian, polynomial and compiled_field agree with predict", _check_compiled_hooks),
     ("save / load_model round trip", _check_save_load),
     ("skip(task) answers (bool, reason)", _check_skip),
     ("choices() and fit_info() are JSON", _check_records),

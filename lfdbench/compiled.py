@@ -43,8 +43,15 @@ def import_numba():
         numba is not installed.
     """
     os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_folder()))
-    import numba
+    import warnings
 
+    import numba
+    from numba.core.errors import NumbaExperimentalFeatureWarning
+
+    # the kernels take fields as first-class functions (cfuncs, field_signatures), which numba
+    # calls experimental; they are tested here against scipy's solvers
+    warnings.filterwarnings("ignore", message="First-class function type",
+                            category=NumbaExperimentalFeatureWarning)
     return numba
 
 

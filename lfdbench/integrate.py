@@ -13,8 +13,9 @@ and its trajectory records it.
 A field that describes itself as a polynomial (:class:`Polynomial`, handed over by
 a method's optional ``polynomial()`` hook) is integrated, when the solver is RK45,
 by a compiled (numba) Dormand-Prince kernel that follows scipy's RK45 step for
-step (:mod:`lfdbench._rk45`); a call with a start that stalls it (the stiff fallback's
-case) is integrated again, whole, by the scipy path.
+step (:mod:`lfdbench._rk45`). A field with compiled functions for itself and its Jacobian
+(:class:`CompiledField`: a polynomial's own, or a method's ``compiled_field()`` hook) has
+its stiff fallback run by a compiled port of scipy's BDF (:mod:`lfdbench._bdf`).
 ``LFDBENCH_COMPILED_RK45=0`` (or :func:`use_engine`) keeps every rollout on scipy.
 """
 
@@ -28,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
+from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, OdeSolver, Radau
 from scipy.sparse import block_diag, bsr_matrix
 
 from .errors import ConfigError
@@ -37,12 +38,56 @@ from .errors import ConfigError
 STATUSES = ("horizon", "goal", "diverged", "nonfinite", "solver_failed")
 #: what integrates a start once the adaptive solver stalls on it
 FALLBACKS = ("bdf", "radau", "none")
-#: the engines a rollout can run on: scipy's solvers stepped in Python, or the compiled RK45
+#: the engines a rollout can run on: scipy's solvers stepped in Python, or the compiled ones
 ENGINES = ("scipy", "compiled")
-#: rollouts (``integrate_field`` calls) per engine in this process, and ``compiled_gave_up``:
-#: calls the compiled RK45 gave up and scipy redid (counted under ``scipy`` too); the runner
-#: records a job's evaluation counts in its record (``integrator.engines``, outside the hash)
+#: rollouts (``integrate_field`` calls) per engine of their explicit solve in this process, and
+#: ``fallback_compiled`` / ``fallback_scipy``: calls in which the stiff fallback ran, on the
+#: compiled BDF or on scipy; the runner records a job's evaluation counts in its record
+#: (``integrator.engines``, outside the hash)
 ENGINE_COUNTS: Counter = Counter()
+
+
+@dataclass(frozen=True)
+class CompiledField:
+    """A field and its Jacobian as compiled functions, for the integrator's compiled BDF.
+
+    What a method's optional ``compiled_field()`` hook returns (a :class:`Polynomial` makes
+    its own, :meth:`Polynomial.compiled_field`). The two functions are numba cfuncs of the
+    signatures :func:`lfdbench.compiled.field_signatures` (made with
+    :func:`lfdbench.compiled.cfunc`): ``field(X, floats, ints, out)`` writes the velocities
+    at the states ``X`` (k, n_dims) into ``out`` (k, n_dims), ``jacobian(X, floats, ints,
+    out)`` the Jacobians into ``out`` (k, n_dims, n_dims); the fitted numbers they need come
+    packed in ``floats`` and ``ints``. They must compute the method's ``predict`` and
+    ``jacobian`` (to rounding).
+
+    Attributes
+    ----------
+    field, jacobian : numba cfunc
+    floats : ndarray of float64, shape (n_floats,)
+    ints : ndarray of int64, shape (n_ints,)
+    """
+
+    field: object
+    jacobian: object
+    floats: np.ndarray
+    ints: np.ndarray
+
+    def __post_init__(self):
+        for key in ("field", "jacobian"):
+            if not hasattr(getattr(self, key), "address"):
+                raise TypeError(f"CompiledField.{key} must be a numba cfunc (lfdbench.compiled."
+                                f"cfunc), got {type(getattr(self, key)).__name__}")
+        # the kernels take exactly these array types
+        object.__setattr__(self, "floats", np.array(self.floats, dtype=np.float64, order="C"))
+        object.__setattr__(self, "ints", np.array(self.ints, dtype=np.int64, order="C"))
+
+    def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The field and its Jacobian at states ``X`` (n_points, n_dims), as the kernels see
+        them: ``(velocities (n_points, n_dims), Jacobians (n_points, n_dims, n_dims))``."""
+        from . import _rk45
+
+        X = np.array(X, dtype=np.float64, order="C", ndmin=2)
+        return _rk45.evaluate_compiled(self.field, self.jacobian, self.floats, self.ints, X)
 
 
 @dataclass(frozen=True)
@@ -100,6 +145,15 @@ class Polynomial:
         U = np.asarray(X, float) / self.input_scale
         Z = np.prod(U[:, None, :] ** self.exponents[None], axis=2)
         return self.output_scale * (Z @ self.coef)
+
+    def compiled_field(self) -> "CompiledField":
+        """This polynomial and its Jacobian as a :class:`CompiledField` (compiled kernels of
+        :mod:`lfdbench._rk45`; numba is imported and the kernels loaded on the first call)."""
+        from . import _rk45
+
+        return CompiledField(_rk45.polynomial_field(), _rk45.polynomial_jacobian(),
+                             *_rk45.pack_polynomial(self.exponents, self.coef, self.input_scale,
+                                                    self.output_scale))
 
 
 _ENGINE_OVERRIDE: list = []
@@ -279,7 +333,8 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
                     goal=None, goal_radius: float | None = None, bound: float | None = None,
                     settings: IntegratorSettings | None = None,
                     jac: Callable[[np.ndarray], np.ndarray] | None = None,
-                    polynomial: Polynomial | None = None) -> list[Trajectory]:
+                    polynomial: Polynomial | None = None,
+                    compiled_field: "CompiledField | None" = None) -> list[Trajectory]:
     """Integrate x' = f(x) from a batch of starts.
 
     The solver is stepped by hand (scipy's ``OdeSolver`` interface) on the whole
@@ -316,10 +371,17 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
         off, :func:`compiled_engine_enabled`) the explicit solve then runs compiled: the
         same algorithm as scipy's RK45 (tableau, error norm, step-size control, initial
         step, dense output, the windows and their budgets), so the trajectories agree
-        with the scipy path's to rounding. If a start stalls it (more than ``max_evals``
-        evaluations in a window) or its step size underflows, the whole call is integrated
-        again by the scipy path (and its fallback), so such calls give exactly the scipy
-        path's results. ``f`` (the same field) gives the returned velocities either way.
+        with the scipy path's to rounding. A start that stalls the compiled RK45 (more than
+        ``max_evals`` evaluations in a window) or whose step size underflows goes to the
+        stiff fallback, as on scipy.
+        ``f`` (the same field) gives the returned velocities either way. With the default
+        BDF fallback, the polynomial's :meth:`Polynomial.compiled_field` also runs the
+        fallback compiled.
+    compiled_field : CompiledField, optional
+        ``f`` and its Jacobian as compiled functions (a method's optional
+        ``compiled_field()`` hook). With the BDF fallback (the default) and the compiled
+        engine on, the starts that stall the explicit solver are then integrated by a
+        compiled BDF (:mod:`lfdbench._bdf`, scipy's BDF algorithm) instead of scipy's.
 
     Returns
     -------
@@ -336,7 +398,6 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
         raise ValueError("rollout times must be a strictly increasing array of at least 2 samples")
     n_starts, n_dims = x0.shape
     goal = np.zeros(n_dims) if goal is None else np.asarray(goal, float)
-    compiled = None
     if polynomial is not None:
         if not isinstance(polynomial, Polynomial):
             raise TypeError(f"polynomial must be an lfdbench.integrate.Polynomial, got "
@@ -344,29 +405,27 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
         if polynomial.n_dims != n_dims:
             raise ValueError(f"the polynomial field has {polynomial.n_dims} dimensions, the "
                              f"starts {n_dims}")
-        if settings.method == "RK45" and compiled_engine_enabled():
-            compiled = polynomial
+    if compiled_field is not None and not isinstance(compiled_field, CompiledField):
+        raise TypeError(f"compiled_field must be an lfdbench.integrate.CompiledField, got "
+                        f"{type(compiled_field).__name__}")
     edges = np.unique(np.linspace(0, len(t) - 1, settings.windows + 1).round().astype(int))
     bound = math.inf if bound is None else float(bound)
-    st = engine = None
-    if compiled is not None:
-        st = _new_state(t, x0, goal, goal_radius, bound)
-        if _run_compiled(compiled, st, edges, settings):
-            engine = "compiled"
-        else:
-            # A start stalled the compiled RK45 (or its step size underflowed): the whole call
-            # is integrated again by scipy, so that what follows (the stiff fallback, whose
-            # stopping point in a blow-up is sensitive to rounding) is what the scipy path
-            # gives. The starts are redone together: they share the solver's step sizes.
-            ENGINE_COUNTS["compiled_gave_up"] += 1
-            st = None
-    if st is None:
-        st = _new_state(t, x0, goal, goal_radius, bound)
-        stiff, stiff_from, fallbacks = _run_scipy(f, st, edges, settings, jac)
-        engine = "scipy"
-    else:
-        stiff_from, fallbacks = np.full(n_starts, np.nan), np.zeros(n_starts, int)
+    # the compiled field, built only when a kernel needs it (a polynomial's on first use)
+    compiled_of = None
+    if compiled_engine_enabled():
+        if compiled_field is not None:
+            compiled_of = lambda: compiled_field  # noqa: E731
+        elif polynomial is not None:
+            compiled_of = polynomial.compiled_field
+    explicit = compiled_of() if compiled_of is not None and settings.method == "RK45" else None
+    stiff_field = compiled_of if settings.fallback == "bdf" else None
+    st = _new_state(t, x0, goal, goal_radius, bound)
+    stiff_from, fallbacks, fallback_engine = _run_windows(f, st, edges, settings, jac, explicit,
+                                                          stiff_field)
+    engine = "scipy" if explicit is None else "compiled"
     ENGINE_COUNTS[engine] += 1
+    if fallback_engine is not None:
+        ENGINE_COUNTS[f"fallback_{fallback_engine}"] += 1
     fb_method = {"bdf": "BDF", "radau": "Radau"}.get(settings.fallback)
     fb_tol = settings.fallback_tol_factor
 
@@ -420,89 +479,183 @@ def _new_state(t, x0, goal, goal_radius, bound) -> "_State":
     return st
 
 
-def _run_scipy(f, st, edges, settings, jac):
-    """The windows of :func:`integrate_field` on scipy's solvers: each window's explicit solve
-    of the batch, then the stiff fallback for the starts that stalled (in it or before).
+def _run_windows(f, st, edges, settings, jac, explicit, stiff_field):
+    """The windows of :func:`integrate_field`: the explicit solve of the batch, window by
+    window, then the stiff fallback, window by window, for the starts that stalled it.
 
-    Returns ``(stiff, stiff_from, fallbacks)``: which starts went to the fallback, from when,
-    and in how many windows.
+    The starts do not interact (a batch shares step sizes, not states), so running every
+    window's explicit solve before any fallback gives each start what the interleaved order
+    (a window's explicit solve, then its fallback) gives it: the batches are the same. That
+    lets the compiled RK45 march through all windows in one call.
+
+    ``explicit``: the field as a :class:`CompiledField` for the compiled RK45, or None
+    (scipy's ``settings.method``); ``stiff_field``: a function returning the
+    :class:`CompiledField` for the compiled BDF, or None (scipy's fallback solver). Returns ``(stiff_from, fallbacks, fallback_engine)``:
+    from when each start went to the fallback, in how many windows, and on what
+    (``None``: no fallback ran).
     """
     t = st.t
     n_starts = len(st.active)
+    n_windows = len(edges) - 1
     fb_method = {"bdf": "BDF", "radau": "Radau"}.get(settings.fallback)
-    fb_tol = settings.fallback_tol_factor
     # A start whose adaptive solve stalls once stays with the stiff fallback for the rest of its
     # horizon: a stiff field stalls the explicit solver again in every later window, and
     # detecting that costs max_evals evaluations each time.
     stiff = np.zeros(n_starts, bool)
     stiff_from = np.full(n_starts, np.nan)
+    stiff_window = np.full(n_starts, n_windows)
+    handovers = [[] for _ in range(n_windows)]  # per window: (start, t, state) where it stalled
     fallbacks = np.zeros(n_starts, int)  # windows integrated (partly) by the stiff fallback
+    ends = _KernelEnds(n_starts)
 
-    def fallback_window(a, b, gave_up):
-        """Window ``a..b`` after its explicit solve: the starts that gave up in it go to the
-        fallback from where they stalled, those that stalled before go on by it."""
-        if not gave_up and not stiff.any():
+    def stalled(w, i, t_at, y_at, msg):
+        if fb_method is None:
+            st.stop(i, "solver_failed", t_at, y_at, msg)
+        else:
+            stiff[i], stiff_from[i], stiff_window[i] = True, t_at, w
+            handovers[w].append((i, t_at, y_at))
+
+    if explicit is not None:
+        _explicit_compiled(explicit, st, edges, settings, stiff, stalled, ends)
+    else:
+        march = _scipy_march(f, st, settings.method, settings.max_evals, settings.rtol,
+                             settings.atol, jac)
+        for w, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+            rows = np.flatnonzero(st.active & ~stiff)
+            for i, t_at, y_at, msg in _run_group(march, rows, t[a], st.xs[rows, a], b):
+                stalled(w, i, t_at, y_at, msg)
+    engine = None
+    if stiff.any():
+        rtol = settings.rtol * settings.fallback_tol_factor
+        atol = settings.atol * settings.fallback_tol_factor
+        if stiff_field is not None and fb_method == "BDF":
+            engine = "compiled"
+            march = _compiled_bdf_march(stiff_field(), st, settings.fallback_max_evals, rtol, atol,
+                                        ends)
+        else:
+            engine = "scipy"
+            march = _scipy_march(f, st, fb_method, settings.fallback_max_evals, rtol, atol, jac)
+        for w, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+            # the starts that stalled in this window go on from their own last accepted state,
+            # those that stalled before together from the window's start
+            jobs = [([i], t_at, y_at[None]) for i, t_at, y_at in handovers[w]]
+            old = np.flatnonzero(st.active & (stiff_window < w))
+            if old.size:
+                jobs.append((old, t[a], st.xs[old, a]))
+            for rows, t0, y0 in jobs:
+                fallbacks[rows] += 1
+                for i, t_at, y_at, msg in _run_group(march, np.asarray(rows), t0, y0, b):
+                    st.stop(i, "solver_failed", t_at, y_at,
+                            f"{msg} ({fb_method}, after the adaptive {settings.method} stalled)")
+    ends.apply(st)
+    return stiff_from, fallbacks, engine
+
+
+class _KernelEnds:
+    """How the starts a compiled kernel ended did so (``_rk45.END_*`` codes and the times
+    their messages name), turned into ``_State`` statuses and messages at the end."""
+
+    def __init__(self, n_starts):
+        self.codes = np.zeros(n_starts, np.int64)
+        self.times = np.zeros((n_starts, 2))
+
+    def apply(self, st: "_State"):
+        if not self.codes.any():
             return
-        handover = []
-        for i, t_at, y_at, msg in gave_up:
-            if fb_method is None:
-                st.stop(i, "solver_failed", t_at, y_at, msg)
-            else:
-                stiff[i], stiff_from[i] = True, t_at
-                handover.append((i, t_at, y_at))
-        # starts that stalled in this window go on from their own last accepted state
-        jobs = [([i], t_at, y_at[None]) for i, t_at, y_at in handover]
-        old = np.flatnonzero(st.active & stiff & ~np.isin(np.arange(n_starts), [h[0] for h in handover]))
-        if old.size:
-            jobs.append((old, t[a], st.xs[old, a]))
-        for rows_fb, t0, y0 in jobs:
-            fallbacks[rows_fb] += 1
-            for i, t_at, y_at, msg in _run_group(
-                    f, st, np.asarray(rows_fb), t0, y0, b, fb_method, settings.fallback_max_evals,
-                    settings.rtol * fb_tol, settings.atol * fb_tol, jac):
-                st.stop(i, "solver_failed", t_at, y_at,
-                        f"{msg} ({fb_method}, after the adaptive {settings.method} stalled)")
+        from . import _rk45
 
-    for a, b in zip(edges[:-1], edges[1:]):
-        if not st.active.any():
-            break
-        rows = np.flatnonzero(st.active & ~stiff)
-        gave_up = _run_group(f, st, rows, t[a], st.xs[rows, a], b, settings.method,
-                             settings.max_evals, settings.rtol, settings.atol, jac)
-        fallback_window(a, b, gave_up)
-    return stiff, stiff_from, fallbacks
+        enders = {_rk45.END_DIVERGED: "diverged", _rk45.END_NONFINITE_STATE: "nonfinite",
+                  _rk45.END_NONFINITE_VELOCITY: "nonfinite"}
+        for i in np.flatnonzero(self.codes):
+            code, times = self.codes[i], self.times[i]
+            if code == _rk45.END_GOAL:
+                st.status[i] = "goal"
+                continue
+            st.status[i] = enders[code]
+            st.messages[i] = (
+                _msg_velocity_not_finite(*times) if code == _rk45.END_NONFINITE_VELOCITY
+                else _msg_left_bound(st.bound, times[0]) if code == _rk45.END_DIVERGED
+                else _msg_state_not_finite(times[0]))
 
 
-def _run_compiled(poly: "Polynomial", st: "_State", edges, settings) -> bool:
-    """All windows of :func:`integrate_field` on the compiled RK45 (:mod:`lfdbench._rk45`),
-    in one call; ``False`` if a start stalled it (or its step size underflowed), and then
-    ``st`` is incomplete."""
+def _kernel_gave_up(code, budget, t0, t1) -> str:
+    """The message of a compiled march that gave up (``_rk45.GAVE_UP_*``), as scipy's path
+    words it."""
     from . import _rk45
 
-    st_t = np.array(st.t, dtype=float)  # writable contiguous copies: one kernel variant
-    codes = np.zeros(len(st.active), np.int64)
-    code_t = np.zeros((len(st.active), 2))
-    w, gave_up, *_ = _rk45.run_windows(
-        poly.exponents, poly.coef, poly.degree, poly.input_scale, poly.output_scale, st_t,
-        np.asarray(edges, np.int64), 0, np.zeros(len(st.active), np.bool_),
-        int(settings.max_evals), float(settings.rtol), float(settings.atol),
-        np.array(st.goal, dtype=float), -1.0 if st.goal_radius is None else float(st.goal_radius),
-        float(st.bound), st.xs, st.n_kept, st.active, st.t_end, st.x_end, codes, code_t)
-    if gave_up != _rk45.GAVE_UP_NONE:
-        return False
-    enders = {_rk45.END_DIVERGED: "diverged", _rk45.END_NONFINITE_STATE: "nonfinite",
-              _rk45.END_NONFINITE_VELOCITY: "nonfinite"}
-    for i in np.flatnonzero(codes):
-        code = codes[i]
-        if code == _rk45.END_GOAL:
-            st.status[i] = "goal"
-            continue
-        st.status[i] = enders[code]
-        st.messages[i] = (
-            _msg_velocity_not_finite(*code_t[i]) if code == _rk45.END_NONFINITE_VELOCITY
-            else _msg_left_bound(st.bound, code_t[i, 0]) if code == _rk45.END_DIVERGED
-            else _msg_state_not_finite(code_t[i, 0]))
-    return True
+    if code == _rk45.GAVE_UP_STALLED:
+        return _msg_stalled(budget, t0, t1)
+    return f"solver failed: {OdeSolver.TOO_SMALL_STEP}"
+
+
+def _kernel_state(st: "_State"):
+    """The ``_State`` arrays a compiled march writes into, in the layout it takes."""
+    return (np.array(st.t, dtype=float), np.array(st.goal, dtype=float),
+            -1.0 if st.goal_radius is None else float(st.goal_radius), float(st.bound),
+            st.xs, st.n_kept, st.active, st.t_end, st.x_end)
+
+
+def _explicit_compiled(field: "CompiledField", st: "_State", edges, settings, stiff, stalled,
+                       ends: _KernelEnds):
+    """Every window's explicit solve on the compiled RK45 (:mod:`lfdbench._rk45`): one call
+    marches the batch through the windows until it gives up in one; there, as
+    :func:`_run_group` does, each start still going is retried alone, and those that give up
+    alone are handed to ``stalled(window, start, t, state, message)``."""
+    from . import _rk45
+
+    tt, goal, goal_radius, bound, *arrays = _kernel_state(st)
+    budget, rtol, atol = int(settings.max_evals), float(settings.rtol), float(settings.atol)
+    field_args = (field.field, field.floats, field.ints)
+    edges = np.asarray(edges, np.int64)
+
+    def march(rows, t0, y0, b):
+        code, n_left, rows_left, t_at, Y_at = _rk45.run_march(
+            *field_args, tt, int(b), np.asarray(rows, np.int64), float(t0),
+            np.ascontiguousarray(y0, dtype=float), budget, rtol, atol, goal, goal_radius, bound,
+            *arrays, ends.codes, ends.times)
+        if code == _rk45.GAVE_UP_NONE:
+            return None
+        return rows_left[:n_left], t_at, Y_at[:n_left], _kernel_gave_up(code, budget, t0, tt[b])
+
+    w = 0
+    while w < len(edges) - 1:
+        w, code, n_left, rows_left, t_at, Y_at = _rk45.run_windows(
+            *field_args, tt, edges, w, stiff, budget, rtol, atol, goal, goal_radius, bound,
+            *arrays, ends.codes, ends.times)
+        if code == _rk45.GAVE_UP_NONE:
+            break
+        b = edges[w + 1]
+        gave_up = (rows_left[:n_left], t_at, Y_at[:n_left],
+                   _kernel_gave_up(code, budget, tt[edges[w]], tt[b]))
+        for i, t_i, y_i, msg in _retry_alone(march, gave_up, b):
+            stalled(w, i, t_i, y_i, msg)
+        w += 1
+
+
+def _compiled_bdf_march(field: "CompiledField", st: "_State", budget, rtol, atol,
+                        ends: _KernelEnds):
+    """A march (see :func:`_run_group`) on the compiled BDF (:mod:`lfdbench._bdf`)."""
+    from . import _bdf
+
+    tt, goal, goal_radius, bound, *arrays = _kernel_state(st)
+    budget, rtol, atol = int(budget), float(rtol), float(atol)
+
+    def march(rows, t0, y0, b):
+        code, n_left, rows_left, t_at, Y_at = _bdf.run(
+            field.field, field.jacobian, field.floats, field.ints, tt, int(b),
+            np.asarray(rows, np.int64), float(t0), np.ascontiguousarray(y0, dtype=float),
+            budget, rtol, atol, goal, goal_radius, bound, *arrays, ends.codes, ends.times)
+        if code == _bdf.GAVE_UP_NONE:
+            return None
+        return rows_left[:n_left], t_at, Y_at[:n_left], _kernel_gave_up(code, budget, t0, tt[b])
+    return march
+
+
+def _scipy_march(f, st, method, budget, rtol, atol, jac):
+    """A march (see :func:`_run_group`) on scipy's ``method``, stepped by :func:`_march`."""
+    def march(rows, t0, y0, b):
+        return _march(f, st, rows, t0, y0, b, method, budget, rtol, atol, jac)
+    return march
 
 
 class _State:
@@ -695,23 +848,29 @@ def _march(f, st, rows, t0, y0, b, method, budget, rtol, atol, jac=None):
     return None
 
 
-def _run_group(f, st, rows, t0, y0, b, method, budget, rtol, atol, jac=None):
-    """:func:`_march` the batch; if it gives up, retry each of its rows alone from the
-    point where it gave up, so one bad start cannot take the others down.
+def _run_group(march, rows, t0, y0, b):
+    """``march(rows, t0, y0, b)`` the batch (:func:`_march` or a compiled one: ``None`` when
+    it got through, else ``(rows, t, states, message)`` where it gave up); if it gives up,
+    retry each of its rows alone from the point where it gave up, so one bad start cannot
+    take the others down.
 
     Returns ``[(row, t_at, state, message)]`` for the rows that still gave up alone.
     """
     if len(rows) == 0:
         return []
-    res = _march(f, st, rows, t0, y0, b, method, budget, rtol, atol, jac)
-    if res is None:
+    return _retry_alone(march, march(rows, t0, y0, b), b)
+
+
+def _retry_alone(march, gave_up, b):
+    """The second half of :func:`_run_group`, given what the batch's march returned."""
+    if gave_up is None:
         return []
-    rows, t_at, Y, msg = res
+    rows, t_at, Y, msg = gave_up
     if len(rows) == 1:
         return [(rows[0], t_at, Y[0], msg)]
     out = []
     for r, y in zip(rows, Y):
-        res = _march(f, st, [r], t_at, y[None], b, method, budget, rtol, atol, jac)
+        res = march([r], t_at, y[None], b)
         if res is not None:
             out.append((res[0][0], res[1], res[2][0], res[3]))
     return out

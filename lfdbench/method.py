@@ -153,13 +153,14 @@ class Method(Parametrised, abc.ABC):
 
         self._check_fitted()
         poly = self.polynomial() if callable(self.polynomial) else None
+        compiled = self.compiled_field() if callable(self.compiled_field) else None
         # checked once here, not on each of the integrator's ~1e3 predict calls
         self._fitted_checked = True
         try:
             return integrate_field(self.predict, x0, t, goal=goal, goal_radius=goal_radius,
                                    bound=bound, settings=integrator,
                                    jac=self.jacobian if callable(self.jacobian) else None,
-                                   polynomial=poly)
+                                   polynomial=poly, compiled_field=compiled)
         finally:
             del self._fitted_checked
 
@@ -173,6 +174,12 @@ class Method(Parametrised, abc.ABC):
     #: runs the explicit RK45 solve compiled (scipy's algorithm, the same results to
     #: rounding; see the README's "Integrator")
     polynomial = None
+    #: optional: a method whose field and Jacobian exist as compiled functions defines
+    #: ``compiled_field() -> lfdbench.integrate.CompiledField`` (numba cfuncs of
+    #: ``lfdbench.compiled.field_signatures()`` and the fitted numbers they read, the same
+    #: field as ``predict`` and ``jacobian`` to rounding); :meth:`rollout` hands it to the
+    #: integrator, whose BDF fallback then runs compiled (a polynomial needs no such hook)
+    compiled_field = None
 
     def skip(self, task) -> tuple[bool, str | None]:
         """Whether to skip ``task``, and why (benchopt's hook)."""

@@ -342,20 +342,29 @@ def _run_locked(spec: JobSpec, job_cfg: dict, job_dir: Path, on_stage) -> dict:
     return record
 
 
+def _compiled_kernels_used(method) -> bool:
+    """Whether a method (class or fitted instance) runs its rollouts on compiled kernels (a
+    polynomial field, or a compiled field for the stiff fallback) with the engine on."""
+    return compiled_engine_enabled() and any(
+        callable(getattr(method, hook, None)) for hook in ("polynomial", "compiled_field"))
+
+
 def _prepare_engines(models: dict, rec: dict):
-    """Load the compiled RK45 before the evaluation times any rollout, if a model describes
-    its field as a polynomial (``Method.polynomial``) and the engine is on; record what the
-    load took (from numba's disk cache; an empty cache compiles, ~19 s of CPU)."""
-    if not compiled_engine_enabled() or not any(
-            callable(getattr(m, "polynomial", None)) for m in models.values()):
+    """Load the compiled RK45 and BDF before the evaluation times any rollout, if a model
+    describes its field as a polynomial (``Method.polynomial``) or as compiled functions
+    (``Method.compiled_field``) and the engine is on; record what the load took (from numba's
+    disk cache; an empty cache compiles, ~30 s of CPU)."""
+    if not any(_compiled_kernels_used(m) for m in models.values()):
         return
-    from . import _rk45
+    from . import _bdf, _rk45
 
     _rk45.warm_up()
+    _bdf.warm_up()
     rec["integrator"]["compiled"] = {
-        "kernel": "lfdbench._rk45 (numba Dormand-Prince RK45, scipy's algorithm)",
+        "kernel": "lfdbench._rk45 (numba Dormand-Prince RK45, scipy's algorithm) and "
+                  "lfdbench._bdf (numba BDF for the stiff fallback, scipy's algorithm)",
         "numba": _rk45.NUMBA_VERSION, "cache": str(_rk45.cache_folder()),
-        "load_s": _rk45.warm_up_seconds()}
+        "load_s": (_rk45.warm_up_seconds() or 0.0) + (_bdf.warm_up_seconds() or 0.0)}
 
 
 def _import_before_fork(spec: JobSpec, job_cfg: dict):
@@ -375,11 +384,11 @@ def _import_before_fork(spec: JobSpec, job_cfg: dict):
         except Exception:
             pass
     try:
-        method_cls = registry.get_class("method", spec.method_name)
-        if callable(getattr(method_cls, "polynomial", None)) and compiled_engine_enabled():
-            from . import _rk45
+        if _compiled_kernels_used(registry.get_class("method", spec.method_name)):
+            from . import _bdf, _rk45
 
-            _rk45.warm_up()  # numba and the compiled RK45, loaded once for every forked job
+            _rk45.warm_up()  # numba and the compiled RK45 and BDF, loaded once for every job
+            _bdf.warm_up()
     except Exception:
         pass
     try:
@@ -416,8 +425,8 @@ def _freeze_imported():
     methods loaded), and joblib's worker runs one after each job, the forked job itself
     whenever its allocations trigger one. Frozen (``gc.freeze``, after a collection so that
     no garbage is frozen), they are skipped; they live as long as the process anyway.
-    Freezing again only after new imports keeps the
-    objects of a job's own short-lived configuration out of the frozen set.
+    Freezing again only after new imports keeps the objects of a job's own short-lived
+    configuration out of the frozen set.
     """
     import gc
 

@@ -92,22 +92,37 @@ def test_a_state_that_overflows_ends_the_start_as_nonfinite():
     assert_same(ref, new)
 
 
-def test_a_call_whose_start_stalls_the_kernel_is_redone_by_scipy_exactly():
-    # a stiff linear field: with a small budget RK45 stalls on the first start; the kernel
-    # gives up and the whole batch is integrated by scipy (RK45, then BDF for that start)
+def test_a_start_that_stalls_the_kernel_goes_on_by_the_compiled_bdf_as_on_scipy():
+    # a stiff linear field: with a small budget RK45 stalls on the first start, which the
+    # compiled BDF integrates from there on (scipy's BDF on the scipy path); the other start
+    # stays on the compiled RK45
     poly = Polynomial(E_LIN, np.array([[-2000.0, 0.0], [0.0, -1.0]]))
     x0 = np.array([[1.0, 1.0], [0.0, 2.0]])
     t = np.linspace(0.0, 3.0, 301)
     settings = IntegratorSettings(max_evals=200)
-    gave_up = ENGINE_COUNTS["compiled_gave_up"]
-    with use_engine("scipy"):
-        ref = integrate_field(poly, x0, t, polynomial=poly, goal_radius=1e-3, settings=settings)
-    new = integrate_field(poly, x0, t, polynomial=poly, goal_radius=1e-3, settings=settings)
-    assert ENGINE_COUNTS["compiled_gave_up"] == gave_up + 1
+    before = ENGINE_COUNTS.copy()
+    ref, new = both(poly, x0, t, goal_radius=1e-3, settings=settings)
+    counted = ENGINE_COUNTS - before
+    assert counted["fallback_scipy"] == 1 and counted["fallback_compiled"] == 1
     assert ref[0].info.get("fallback_windows", 0) >= 1 and "by BDF" in ref[0].message
-    for a, b in zip(ref, new, strict=True):
-        assert b.engine == "scipy" and (a.status, a.message, a.info) == (b.status, b.message, b.info)
-        np.testing.assert_array_equal(a.x, b.x)
+    assert "fallback_windows" not in ref[1].info
+    assert_same(ref, new, tol=1e-8)
+
+
+def test_without_the_bdf_fallback_a_stalled_start_stops_as_on_scipy():
+    poly = Polynomial(E_LIN, np.array([[-2000.0, 0.0], [0.0, -1.0]]))
+    x0 = np.array([[1.0, 1.0], [0.0, 2.0]])
+    t = np.linspace(0.0, 3.0, 301)
+    for fallback in ("none", "radau"):
+        before = ENGINE_COUNTS.copy()
+        ref, new = both(poly, x0, t, goal_radius=1e-3,
+                        settings=IntegratorSettings(max_evals=200, fallback=fallback))
+        assert "fallback_compiled" not in ENGINE_COUNTS - before
+        if fallback == "none":
+            assert ref[0].status == "solver_failed" and "fallback_windows" not in ref[0].info
+        else:
+            assert ref[0].status == "horizon" and "by Radau" in ref[0].message
+        assert_same(ref, new, tol=1e-8)
 
 
 def test_a_batch_where_one_start_ends_early_restarts_with_the_step_carried():
@@ -190,3 +205,53 @@ def test_vfp_hands_the_integrator_its_own_field():
     with use_engine("scipy"):
         (ref,) = model.rollout(d.x[:1], d.t - d.t[0], bound=1e3 * task.extent_)
     assert_same([ref], [tr], tol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def angle_demos():
+    from lfdbench.tasks.lasa import LASA
+
+    return LASA(shape="Angle").load().fit_sets()["main"]
+
+
+def test_a_method_s_compiled_field_runs_its_rollouts_compiled_as_on_scipy(angle_demos):
+    # SEDS describes its GMR field as compiled functions (compiled_field): its explicit RK45
+    # and its stiff fallback then run compiled, to rounding what the scipy path gives
+    from lfdbench.methods.gmr import SEDS
+
+    model = SEDS().fit(angle_demos)
+    x0 = np.vstack([d.x[0] for d in angle_demos] + [angle_demos[0].x[0] + 5.0])
+    t = np.linspace(0.0, 6.0, 1200)
+    with use_engine("scipy"):
+        ref = model.rollout(x0, t, goal_radius=1.0, bound=1e5)
+    before = ENGINE_COUNTS.copy()
+    new = model.rollout(x0, t, goal_radius=1.0, bound=1e5)
+    assert (ENGINE_COUNTS - before)["compiled"] == 1
+    assert {tr.engine for tr in ref} == {"scipy"} and {tr.engine for tr in new} == {"compiled"}
+    assert_same(ref, new, tol=1e-7)
+    # a budget small enough to stall RK45 hands the starts to the compiled BDF
+    settings = IntegratorSettings(max_evals=20)
+    with use_engine("scipy"):
+        ref = model.rollout(x0, t, goal_radius=1.0, integrator=settings)
+    before = ENGINE_COUNTS.copy()
+    new = model.rollout(x0, t, goal_radius=1.0, integrator=settings)
+    assert (ENGINE_COUNTS - before)["fallback_compiled"] == 1
+    assert all("by BDF" in tr.message for tr in new)
+    for a, b in zip(ref, new, strict=True):
+        assert (a.status, len(a.t)) == (b.status, len(b.t))
+        np.testing.assert_allclose(b.x, a.x, rtol=1e-6, atol=1e-6)
+
+
+def test_the_contract_check_catches_a_compiled_field_that_is_not_the_method_s(angle_demos,
+                                                                          monkeypatch):
+    from lfdbench.checks import check_method
+    from lfdbench.methods.gmr import SEDS
+
+    def label(results):
+        return next(r for r in results if "compiled_field" in r.name)
+
+    assert label(check_method("seds")).passed
+    other = Polynomial(E_LIN, -np.eye(2)).compiled_field()  # x' = -x, not SEDS's field
+    monkeypatch.setattr(SEDS, "compiled_field", lambda self: other)
+    result = label(check_method("seds"))
+    assert not result.passed and "compiled_field()'s field differs" in result.message

@@ -1237,7 +1237,7 @@ def test_figures_and_rollouts_are_written_where_the_config_leaves_the_keys_out(f
 
 
 class _FakeRK45:
-    """Stands in for lfdbench._rk45 (numba): counts warm-ups."""
+    """Stands in for lfdbench._rk45 or lfdbench._bdf (numba): counts warm-ups."""
 
     NUMBA_VERSION = "0.0-fake"
 
@@ -1270,8 +1270,11 @@ def fake_rk45(monkeypatch):
     from lfdbench import integrate
 
     fake = _FakeRK45()
+    fake.bdf = _FakeRK45()  # the compiled BDF, loaded with it
     monkeypatch.setitem(sys.modules, "lfdbench._rk45", fake)
     monkeypatch.setattr(lfdbench, "_rk45", fake, raising=False)
+    monkeypatch.setitem(sys.modules, "lfdbench._bdf", fake.bdf)
+    monkeypatch.setattr(lfdbench, "_bdf", fake.bdf, raising=False)
     monkeypatch.setattr(integrate, "_ENGINE_OVERRIDE", [])
     monkeypatch.setenv("LFDBENCH_COMPILED_RK45", "1")
     monkeypatch.setitem(FAKES, "method", FAKES["method"] + (FakePolynomial,))
@@ -1281,12 +1284,13 @@ def fake_rk45(monkeypatch):
 def test_a_polynomial_model_loads_the_compiled_engine_before_the_evaluation(fakes, fake_rk45,
                                                                           job_dir):
     rec = run(cfg(method="fake_poly", figures=False), job_dir)
-    assert rec["status"] == "ok" and fake_rk45.warmed == 1
+    assert rec["status"] == "ok" and fake_rk45.warmed == 1 and fake_rk45.bdf.warmed == 1
     compiled = rec["integrator"]["compiled"]
     assert sorted(compiled) == ["cache", "kernel", "load_s", "numba"]
     assert compiled["kernel"].startswith("lfdbench._rk45 ") and "RK45" in compiled["kernel"]
+    assert "lfdbench._bdf" in compiled["kernel"]
     assert compiled["numba"] == "0.0-fake" and compiled["cache"] == "/fake/numba/cache"
-    assert compiled["load_s"] == 0.25
+    assert compiled["load_s"] == 0.5  # both kernels' first load
 
 
 def test_prepare_engines_only_for_a_polynomial_field_on_the_compiled_engine(fake_rk45,
@@ -1298,8 +1302,8 @@ def test_prepare_engines_only_for_a_polynomial_field_on_the_compiled_engine(fake
         assert rec == {"integrator": {}} and fake_rk45.warmed == 0
     rec = {"integrator": {"rtol": 1}}
     runner._prepare_engines({"a": plain, "b": poly}, rec)  # any model that is polynomial
-    assert fake_rk45.warmed == 1 and rec["integrator"]["rtol"] == 1
-    assert rec["integrator"]["compiled"]["load_s"] == 0.25
+    assert fake_rk45.warmed == 1 and fake_rk45.bdf.warmed == 1 and rec["integrator"]["rtol"] == 1
+    assert rec["integrator"]["compiled"]["load_s"] == 0.5
     monkeypatch.setenv("LFDBENCH_COMPILED_RK45", "0")
     rec = {"integrator": {}}
     runner._prepare_engines({"b": poly}, rec)
@@ -1312,7 +1316,7 @@ def test_import_before_fork_loads_the_compiled_engine_for_a_polynomial_method(fa
     runner._import_before_fork(runner.JobSpec.from_config(cfg()), {})
     assert fake_rk45.warmed == 0
     runner._import_before_fork(runner.JobSpec.from_config(cfg(method="fake_poly")), {})
-    assert fake_rk45.warmed == 1
+    assert fake_rk45.warmed == 1 and fake_rk45.bdf.warmed == 1
     monkeypatch.setenv("LFDBENCH_COMPILED_RK45", "0")
     runner._import_before_fork(runner.JobSpec.from_config(cfg(method="fake_poly")), {})
     assert fake_rk45.warmed == 1

@@ -53,12 +53,12 @@ from lfdbench import (Boolean, ConfigError, Demonstration, FitFailed, Interval,
                       InvalidDemonstrationError, Method, Options, numba_version, resolve_seed,
                       single_threaded, validate_demos)
 
-from .mixture import CompiledField, StackedGMR, compiled_kernels
+from .mixture import CompiledKernels, StackedGMR, compiled_kernels
 
 RHO_FORMS = ("code", "paper")
 
 
-class CLFDM(CompiledField, Method):
+class CLFDM(CompiledKernels, Method):
     """CLF-DM (Khansari-Zadeh and Billard 2014) with a GMR base field.
 
     Parameters
@@ -116,7 +116,8 @@ class CLFDM(CompiledField, Method):
     # field (numba and its kernels, loaded once per sweep worker before it forks its jobs)
     preload = ("sklearn.mixture", f"{__package__}.kernels")
     order = 2
-    version = "2"  # 2: the field compiled (kernels.py); same formulas, rounding-level differences
+    version = "3"  # 2: the field compiled (kernels.py); same formulas, rounding-level differences
+    # 3: compiled_field(): the rollouts on the compiled RK45 and BDF (rounding-level differences)
     reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning control Lyapunov function "
                  "to ensure stability of dynamical system-based robot reaching motions', "
                  "Robotics and Autonomous Systems 62(6):752-765, 2014")
@@ -389,6 +390,12 @@ class CLFDM(CompiledField, Method):
             lambda: compiled_kernels().field_arrays(self.gmr_, self.energy_))
         return (*arrays, self.rho_form == "code", float(self.rho0), float(self.kappa0),
                 float(self.energy_scale_))
+
+    def compiled_field(self):
+        """:meth:`predict` and :meth:`jacobian` as compiled functions
+        (:func:`.kernels.clfdm_compiled_field`), for the integrator's compiled BDF."""
+        self._check_fitted()
+        return compiled_kernels().clfdm_compiled_field(self._field_args())
 
     def jacobian(self, X: np.ndarray) -> np.ndarray:
         """Jacobians of :meth:`predict`, shape ``(n_points, n_dims, n_dims)``.

@@ -35,7 +35,8 @@ import time
 
 import numpy as np
 
-from lfdbench import import_numba, njit, numba_cache_folder
+from lfdbench import (CompiledField, cfunc, field_signatures, import_numba, njit,
+                      numba_cache_folder)
 
 _start = time.perf_counter()
 NUMBA_VERSION = import_numba().__version__
@@ -322,6 +323,89 @@ def jacobian(X, white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, 
             for j in range(n):
                 J[i, j] -= g[i] * grad[j] + lam * H[i, j]
     return out
+
+
+# -- the fields as compiled functions for the integrator's compiled BDF -----------------
+# (lfdbench.integrate.CompiledField): the arrays above packed into one float and one int
+# vector, unpacked here by their shapes; the states' dimension comes from X
+_FIELD_SIGNATURE, _JACOBIAN_SIGNATURE = field_signatures()
+
+
+@_inner
+def _unpack_gmr(floats, ints, n):
+    K = ints[0]
+    Kn = K * n
+    white_w = floats[0:n * Kn].reshape((n, Kn))
+    o = n * Kn
+    white_b = floats[o:o + Kn]
+    log_const = floats[o + Kn:o + Kn + K]
+    o += Kn + K
+    gain_w = floats[o:o + n * Kn].reshape((n, Kn))
+    o += n * Kn
+    offset = floats[o:o + Kn]
+    return white_w, white_b, log_const, gain_w, offset, o + Kn
+
+
+@_inner
+def _unpack_field(floats, ints, n):
+    white_w, white_b, log_const, gain_w, offset, o = _unpack_gmr(floats, ints, n)
+    L1 = ints[1]
+    mats = floats[o:o + L1 * n * n].reshape((L1, n, n))
+    o += L1 * n * n
+    Pmu = floats[o:o + (L1 - 1) * n].reshape((L1 - 1, n))
+    o += (L1 - 1) * n
+    priors = floats[o:o + L1]
+    o += L1
+    return (white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, floats[o],
+            ints[2] != 0, floats[o + 1], floats[o + 2], floats[o + 3])
+
+
+@cfunc(_FIELD_SIGNATURE)
+def _gmr_cfield(X, floats, ints, out):
+    white_w, white_b, log_const, gain_w, offset, _ = _unpack_gmr(floats, ints, X.shape[1])
+    out[:, :] = gmr_predict(X, white_w, white_b, log_const, gain_w, offset)
+
+
+@cfunc(_JACOBIAN_SIGNATURE)
+def _gmr_cjacobian(X, floats, ints, out):
+    white_w, white_b, log_const, gain_w, offset, _ = _unpack_gmr(floats, ints, X.shape[1])
+    out[:, :, :] = gmr_jacobian(X, white_w, white_b, log_const, gain_w, offset)
+
+
+@cfunc(_FIELD_SIGNATURE)
+def _clfdm_cfield(X, floats, ints, out):
+    (white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, scale, rho_code, rho0,
+     kappa0, energy_scale) = _unpack_field(floats, ints, X.shape[1])
+    out[:, :] = predict(X, white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, scale,
+                        rho_code, rho0, kappa0, energy_scale)
+
+
+@cfunc(_JACOBIAN_SIGNATURE)
+def _clfdm_cjacobian(X, floats, ints, out):
+    (white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, scale, rho_code, rho0,
+     kappa0, energy_scale) = _unpack_field(floats, ints, X.shape[1])
+    out[:, :, :] = jacobian(X, white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors,
+                            scale, rho_code, rho0, kappa0, energy_scale)
+
+
+def gmr_compiled_field(arrays: tuple) -> CompiledField:
+    """:func:`gmr_predict` and :func:`gmr_jacobian` as a :class:`lfdbench.integrate.CompiledField`,
+    from :func:`gmr_arrays`' arrays."""
+    white_w, white_b, log_const, gain_w, offset = arrays
+    floats = np.concatenate([white_w.ravel(), white_b, log_const, gain_w.ravel(), offset])
+    return CompiledField(_gmr_cfield, _gmr_cjacobian, floats, np.array([len(log_const)]))
+
+
+def clfdm_compiled_field(args: tuple) -> CompiledField:
+    """:func:`predict` and :func:`jacobian` as a :class:`lfdbench.integrate.CompiledField`, from
+    their arguments after the states (:func:`field_arrays`, then the rho parameters)."""
+    (white_w, white_b, log_const, gain_w, offset, mats, Pmu, priors, scale, rho_code, rho0,
+     kappa0, energy_scale) = args
+    floats = np.concatenate([white_w.ravel(), white_b, log_const, gain_w.ravel(), offset,
+                             mats.ravel(), Pmu.ravel(), priors,
+                             [scale, rho0, kappa0, energy_scale]])
+    return CompiledField(_clfdm_cfield, _clfdm_cjacobian, floats,
+                         np.array([len(log_const), len(mats), int(rho_code)]))
 
 
 #: seconds this module's import took (numba's import and the kernels' load or compilation)

@@ -176,7 +176,7 @@ def compiled_kernels():
     return _KERNELS[0]
 
 
-class CompiledField:
+class CompiledKernels:
     """What SEDS and CLF-DM share around their compiled kernels (a mixin): the fitted arrays
     in the kernels' layout, cached on the model while the fitted objects they come from stay
     the same (a refit rebuilds them) and never pickled, and the check of the states a kernel

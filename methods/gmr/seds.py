@@ -74,14 +74,14 @@ from scipy.special import softmax
 from lfdbench import (Demonstration, FitFailed, Interval, InvalidDemonstrationError, Method,
                       Options, numba_version, resolve_seed, single_threaded, validate_demos)
 
-from .mixture import CompiledField, StackedGMR, compiled_kernels, logsumexp_rows
+from .mixture import CompiledKernels, StackedGMR, compiled_kernels, logsumexp_rows
 
 OBJECTIVES = ("mse", "likelihood")
 STABILITY = ("constraints", "parametrization")
 _LOG_2PI = np.log(2.0 * np.pi)
 
 
-class SEDS(CompiledField, Method):
+class SEDS(CompiledKernels, Method):
     """Stable Estimator of Dynamical Systems.
 
     Parameters
@@ -125,7 +125,8 @@ class SEDS(CompiledField, Method):
     # field (numba and its kernels, loaded once per sweep worker before it forks its jobs)
     preload = ("sklearn.mixture", f"{__package__}.kernels")
     order = 1
-    version = "2"  # 2: the field compiled (kernels.py); same formulas, rounding-level differences
+    version = "3"  # 2: the field compiled (kernels.py); same formulas, rounding-level differences
+    # 3: compiled_field(): the rollouts on the compiled RK45 and BDF (rounding-level differences)
     reference = ("S. M. Khansari-Zadeh and A. Billard, 'Learning Stable Nonlinear Dynamical "
                  "Systems With Gaussian Mixture Models', IEEE Transactions on Robotics "
                  "27(5):943-957, 2011")
@@ -427,6 +428,12 @@ class SEDS(CompiledField, Method):
     def _numpy_jacobian(self, X: np.ndarray) -> np.ndarray:
         """:meth:`jacobian` in numpy (the reference the kernel is tested against)."""
         return self.gmr_.jacobian(self._states(X))
+
+    def compiled_field(self):
+        """:meth:`predict` and :meth:`jacobian` as compiled functions
+        (:func:`.kernels.gmr_compiled_field`), for the integrator's compiled BDF."""
+        self._check_fitted()
+        return compiled_kernels().gmr_compiled_field(self._field_args())
 
     def _field_args(self) -> tuple:
         """The compiled kernels' arguments after the states: the fitted GMR's arrays (copied
