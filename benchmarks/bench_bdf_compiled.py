@@ -20,52 +20,18 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from lfdbench import _bdf
-from lfdbench.compiled import cfunc, field_signatures
 from lfdbench.integrate import _march, _new_state, _State
 
-FIELD, JAC = field_signatures()
-
-
-@cfunc(FIELD)
-def vdp_c(X, floats, ints, out):
-    ints[0] += 1
-    mu = floats[0]
-    for r in range(X.shape[0]):
-        x, v = X[r, 0], X[r, 1]
-        out[r, 0] = v
-        out[r, 1] = mu * (1 - x * x) * v - x
-
-
-@cfunc(JAC)
-def vdp_jac_c(X, floats, ints, out):
-    ints[1] += 1
-    mu = floats[0]
-    for r in range(X.shape[0]):
-        x, v = X[r, 0], X[r, 1]
-        out[r, 0, 0] = 0.0
-        out[r, 0, 1] = 1.0
-        out[r, 1, 0] = -2 * mu * x * v - 1
-        out[r, 1, 1] = mu * (1 - x * x)
-
-
-def vdp_np(mu):
-    def f(X):
-        x, v = X[:, 0], X[:, 1]
-        return np.stack([v, mu * (1 - x * x) * v - x], axis=1)
-
-    def jac(X):
-        x, v = X[:, 0], X[:, 1]
-        J = np.zeros((len(X), 2, 2))
-        J[:, 0, 1] = 1.0
-        J[:, 1, 0] = -2 * mu * x * v - 1
-        J[:, 1, 1] = mu * (1 - x * x)
-        return J
-    return f, jac
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+# the test suite's Van der Pol field (compiled and numpy), written once
+from test_bdf_compiled import vdp_c, vdp_jac_c, vdp_np  # noqa: E402
 
 
 class _Counting(_State):

@@ -52,15 +52,21 @@ _inner = njit(cache=False)  # compiled into the cached kernels that call it
 
 
 @_inner
-def _polynomial_point(y, at, n, E, C, degree, in_scale, out_scale, powers, out, out_at):
-    """The polynomial field at the state ``y[at:at + n]`` into ``out[out_at:out_at + n]``
-    (``powers`` (n, degree + 1): scratch, left holding the powers of ``y / in_scale``)."""
-    n_terms = E.shape[0]
+def _powers(y, at, n, in_scale, degree, powers):
+    """``powers[j, p] = (y[at + j] / in_scale) ** p`` for p = 0..degree, by repeated products."""
     for j in range(n):
         xj = y[at + j] / in_scale
         powers[j, 0] = 1.0
         for p in range(1, degree + 1):
             powers[j, p] = powers[j, p - 1] * xj
+
+
+@_inner
+def _polynomial_point(y, at, n, E, C, degree, in_scale, out_scale, powers, out, out_at):
+    """The polynomial field at the state ``y[at:at + n]`` into ``out[out_at:out_at + n]``
+    (``powers`` (n, degree + 1): scratch, left holding the powers of ``y / in_scale``)."""
+    n_terms = E.shape[0]
+    _powers(y, at, n, in_scale, degree, powers)
     for a in range(n):
         out[out_at + a] = 0.0
     for t in range(n_terms):
@@ -468,12 +474,18 @@ def pack_polynomial(E, C, in_scale, out_scale) -> tuple[np.ndarray, np.ndarray]:
 _FIELD_SIGNATURE, _JACOBIAN_SIGNATURE = field_signatures()
 
 
+@_inner
+def _unpacked_polynomial(floats, ints, n):
+    """:func:`pack_polynomial`'s numbers back: ``(degree, E (n_terms, n), C (n_terms, n))``."""
+    n_terms = ints[1]
+    return (ints[0], ints[2:2 + n_terms * n].reshape((n_terms, n)),
+            floats[2:2 + n_terms * n].reshape((n_terms, n)))
+
+
 @cfunc(_FIELD_SIGNATURE)
 def _polynomial_cfield(X, floats, ints, out):
     k, n = X.shape
-    degree, n_terms = ints[0], ints[1]
-    E = ints[2:2 + n_terms * n].reshape((n_terms, n))
-    C = floats[2:2 + n_terms * n].reshape((n_terms, n))
+    degree, E, C = _unpacked_polynomial(floats, ints, n)
     powers = np.empty((n, degree + 1))
     for r in range(k):
         _polynomial_point(X[r], 0, n, E, C, degree, floats[0], floats[1], powers, out[r], 0)
@@ -483,21 +495,15 @@ def _polynomial_cfield(X, floats, ints, out):
 def _polynomial_cjacobian(X, floats, ints, out):
     # d/du_j of prod_i u_i^E[t, i] is E[t, j] u_j^(E[t, j] - 1) prod_(i != j) u_i^E[t, i]
     k, n = X.shape
-    degree, n_terms = ints[0], ints[1]
-    E = ints[2:2 + n_terms * n].reshape((n_terms, n))
-    C = floats[2:2 + n_terms * n].reshape((n_terms, n))
+    degree, E, C = _unpacked_polynomial(floats, ints, n)
     in_scale, out_scale = floats[0], floats[1]
     powers = np.empty((n, degree + 1))
     for r in range(k):
-        for j in range(n):
-            xj = X[r, j] / in_scale
-            powers[j, 0] = 1.0
-            for p in range(1, degree + 1):
-                powers[j, p] = powers[j, p - 1] * xj
+        _powers(X[r], 0, n, in_scale, degree, powers)
         for a in range(n):
             for j in range(n):
                 out[r, a, j] = 0.0
-        for t in range(n_terms):
+        for t in range(E.shape[0]):
             for j in range(n):
                 e = E[t, j]
                 if e == 0:

@@ -50,7 +50,7 @@ def import_numba():
 
     # the kernels take fields as first-class functions (cfuncs, field_signatures), which numba
     # calls experimental; they are tested here against scipy's solvers
-    warnings.filterwarnings("ignore", message="First-class function type",
+    warnings.filterwarnings("ignore", message=".*First-class function type",
                             category=NumbaExperimentalFeatureWarning)
     return numba
 
