@@ -127,12 +127,12 @@ hydra:
     hydra: []
     task:
     - +experiment=lasa_all
-    - output_root=/work/runs/r9
+    - output_root=/work/runs/r13
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=lasa_all,output_root=/work/runs/r9,progress=false
+    override_dirname: +experiment=lasa_all,output_root=/work/runs/r13,progress=false
     id: ???
     num: ???
     config_name: config
@@ -207,7 +207,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: lasa_all
-output_root: /work/runs/r9
+output_root: /work/runs/r13
 force: false
 retry_failed: false
 timeout_s: 1800

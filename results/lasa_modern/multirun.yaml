@@ -127,12 +127,13 @@ hydra:
     hydra: []
     task:
     - +experiment=lasa_modern_unseeded
-    - output_root=/work/runs/r9
+    - method=vfp,cvfp
+    - output_root=/work/runs/r12
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=lasa_modern_unseeded,output_root=/work/runs/r9,progress=false
+    override_dirname: +experiment=lasa_modern_unseeded,method=vfp,cvfp,output_root=/work/runs/r12,progress=false
     id: ???
     num: ???
     config_name: config
@@ -207,7 +208,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: lasa_modern
-output_root: /work/runs/r9
+output_root: /work/runs/r12
 force: false
 retry_failed: false
 timeout_s: 1800

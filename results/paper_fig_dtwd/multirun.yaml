@@ -127,12 +127,12 @@ hydra:
     hydra: []
     task:
     - +experiment=paper_fig_dtwd
-    - output_root=/work/runs/r9
+    - output_root=/work/runs/r12
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=paper_fig_dtwd,output_root=/work/runs/r9,progress=false
+    override_dirname: +experiment=paper_fig_dtwd,output_root=/work/runs/r12,progress=false
     id: ???
     num: ???
     config_name: config
@@ -207,7 +207,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: paper_fig_dtwd
-output_root: /work/runs/r9
+output_root: /work/runs/r12
 force: false
 retry_failed: false
 timeout_s: 1800

@@ -25,9 +25,10 @@ _notes: >-
   always: true
   text: >-
     Wall-clock seconds of one reproduction rollout on {machine} with our harness integrator
-    (RK45, rtol 1e-6, atol 1e-6: scipy's, stepped with vectorised field calls, or for the
-    polynomial fields of VF-P and CVF-P the compiled kernel that follows scipy's algorithm),
-    not the paper's (unstated) implementation; comparable only in order of magnitude.
+    (RK45, rtol 1e-6, atol 1e-6, and BDF for stiff stretches: for the fields given as compiled
+    functions, VF-P's and CVF-P's polynomials and SEDS's and CLF-DM's GMR fields, the compiled
+    kernels that follow scipy's algorithms; DMP integrates its own responses), not the paper's
+    (unstated) implementation; comparable only in order of magnitude.
 
 "DMP/TrainingTrajectoryError": &dmp_repro >-
   Our DMP follows the paper's equations exactly (Ijspeert et al. 2013 with the (g - y0) scaling,
