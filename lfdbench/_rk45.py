@@ -1,8 +1,9 @@
-"""A compiled (numba) Dormand-Prince RK45 window for polynomial fields.
+"""A compiled (numba) Dormand-Prince RK45 window for fields given as compiled functions.
 
-It does, for a field given as a polynomial (:class:`lfdbench.integrate.Polynomial`),
-what :func:`lfdbench.integrate._run_scipy` does with scipy's ``RK45`` over the windows of a
-rollout (:func:`march_windows`; :func:`march` is one window, ``_march``):
+It does, for a field given as a cfunc of :func:`lfdbench.compiled.field_signatures`
+(:class:`lfdbench.integrate.CompiledField`: a polynomial's own, :func:`polynomial_field`, or a
+method's), what :func:`lfdbench.integrate._run_windows` does with scipy's ``RK45`` over the
+windows of a rollout (:func:`march_windows`; :func:`march` is one window, ``_march``):
 the same tableau (read from ``scipy.integrate.RK45``), RMS error norm, step-size
 controller (``SAFETY``, ``MIN_FACTOR``, ``MAX_FACTOR`` of ``scipy.integrate._ivp.rk``),
 initial step selection (``select_initial_step``), quartic dense output, restarts
@@ -12,7 +13,8 @@ independent implementation of those algorithms from scipy's documented source; t
 results agree with scipy's to rounding (summation order; numpy's BLAS kernels are not
 reproducible by a plain loop), not bit for bit (``tests/test_integrator_compiled.py``,
 ``benchmarks/bench_integration.py``). A start that stalls the kernel (the stiff fallback's
-case) makes it give up; the integrator then runs the whole call on scipy.
+case) makes it give up on that start, which the integrator hands to the fallback
+(:mod:`lfdbench._bdf`); :func:`take_step` records the samples and ends of both.
 
 Compiled code is cached on disk (``$NUMBA_CACHE_DIR``, by default
 ``$LFDBENCH_CACHE/numba``, set before numba is imported), so a process loads it

@@ -490,9 +490,9 @@ def _run_windows(f, st, edges, settings, jac, explicit, stiff_field):
 
     ``explicit``: the field as a :class:`CompiledField` for the compiled RK45, or None
     (scipy's ``settings.method``); ``stiff_field``: a function returning the
-    :class:`CompiledField` for the compiled BDF, or None (scipy's fallback solver). Returns ``(stiff_from, fallbacks, fallback_engine)``:
-    from when each start went to the fallback, in how many windows, and on what
-    (``None``: no fallback ran).
+    :class:`CompiledField` for the compiled BDF, or None (scipy's fallback solver).
+    Returns ``(stiff_from, fallbacks, fallback_engine)``: from when each start went to the
+    fallback, in how many windows, and on what (``None``: no fallback ran).
     """
     t = st.t
     n_starts = len(st.active)

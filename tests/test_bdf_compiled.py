@@ -14,8 +14,7 @@ import pytest
 
 from lfdbench import _bdf, _rk45  # numba through lfdbench.compiled: its disk cache folder
 from lfdbench.compiled import cfunc, field_signatures
-from lfdbench.integrate import (_march, _msg_left_bound, _msg_state_not_finite,
-                                _msg_velocity_not_finite, _new_state)
+from lfdbench.integrate import _KernelEnds, _march, _new_state
 
 FIELD, JAC = field_signatures()
 #: relative agreement of the samples on these well-posed problems (found: <= 3e-14, Van der
@@ -201,20 +200,11 @@ def counted(fn):
     return wrapped
 
 
-_STATUS = {_rk45.END_GOAL: "goal", _rk45.END_DIVERGED: "diverged",
-           _rk45.END_NONFINITE_STATE: "nonfinite", _rk45.END_NONFINITE_VELOCITY: "nonfinite"}
-
-
 def compiled_status(st, codes, code_t):
-    """What ``integrate`` makes of the kernel's codes (as ``_run_compiled`` does)."""
-    for i in np.flatnonzero(codes):
-        c = codes[i]
-        st.status[i] = _STATUS[c]
-        st.messages[i] = ("" if c == _rk45.END_GOAL
-                          else _msg_velocity_not_finite(*code_t[i])
-                          if c == _rk45.END_NONFINITE_VELOCITY
-                          else _msg_left_bound(st.bound, code_t[i, 0]) if c == _rk45.END_DIVERGED
-                          else _msg_state_not_finite(code_t[i, 0]))
+    """What ``integrate`` makes of the kernel's codes (its ``_KernelEnds``)."""
+    ends = _KernelEnds(len(codes))
+    ends.codes[:], ends.times[:] = codes, code_t
+    ends.apply(st)
 
 
 def run_both(fc, jc, f_np, jac_np, floats, x0, t, b=None, budget=10000, rtol=1e-6, atol=1e-6,
