@@ -1,7 +1,7 @@
 """IntegrationSpeed of VF-P and CVF-P on both integrator engines, and proof they agree.
 
-The compiled RK45 (``lfdbench._rk45``) stands in for scipy's RK45 when a method
-describes its field as a polynomial (``Method.polynomial``). This script, in one
+The compiled RK45 (``lfdbench._rk45``) and BDF (``lfdbench._bdf``) stand in for scipy's when
+a method describes its field as a polynomial (``Method.polynomial``). This script, in one
 process:
 
 1. times the LASA Angle reproduction rollouts as ``tasks/lasa`` does
@@ -190,10 +190,13 @@ def to_markdown(speed: list[dict], evals: list[dict], meta: dict) -> str:
                      f"{'yes' if r['same_ends'] else 'NO'} | "
                      f"{', '.join(r['metrics_printed_differ']) or 'none'} | {r['diverged']} | "
                      f"{r['bdf_rollouts']} |")
-    lines += ["", "BDF rollouts: those that stalled RK45 and went on by the scipy BDF fallback. "
-              "The compiled engine gives up on such a call and scipy integrates it again, "
-              "whole, so these rollouts are the scipy path's bit for bit and take as long "
-              "(plus the kernel's short try).", ""]
+    lines += ["", "BDF rollouts: those that stalled RK45 and went on by the stiff fallback: "
+              "scipy's BDF on the scipy engine, the compiled BDF (`lfdbench._bdf`, scipy's "
+              "algorithm) on the compiled one. Where BDF follows a blow-up (VF-P Saeghe's "
+              "`solver_failed` rollouts), the point where it spends its evaluation budget "
+              "depends on rounding: such rollouts stall where they did and end in the same "
+              "status, but keep other numbers of samples (same samples: NO), and the metrics "
+              "over their held end states print differently.", ""]
     big = [r for r in evals if r["max_dx_mm"] > 1e-4]
     if big:
         lines.append("Where the two engines differ by more than 1e-4 mm:")
@@ -213,8 +216,7 @@ def to_markdown(speed: list[dict], evals: list[dict], meta: dict) -> str:
     lines += ["Wall against CPU time: at this load the wall times are inflated by the other "
               "jobs; the metric IntegrationSpeed is wall time, which on a quiet machine is close "
               "to the CPU time. The whole evaluation gains less than the rollouts: its other "
-              "work (DTW and Frechet distances over the 30 rollouts, the stiff fallback's "
-              "BDF for VF-P) is unchanged.", ""]
+              "work (DTW and Frechet distances over the 30 rollouts) is unchanged.", ""]
     return "\n".join(lines)
 
 
