@@ -32,7 +32,7 @@ from scipy.integrate._ivp import bdf as _scipy_bdf
 from scipy.integrate._ivp.common import EPS as _EPS
 
 from ._rk45 import (GAVE_UP_NONE, GAVE_UP_STALLED, GAVE_UP_TOO_SMALL,  # noqa: F401 (re-exported)
-                    _next_up_gap, _pymax, _pymin, take_step)
+                    _next_up_gap, _pymax, _pymin, samples_in_step, take_step)
 from .compiled import cfunc, field_signatures, njit
 
 
@@ -438,10 +438,8 @@ def march(field, jac, floats, ints, tt, b, rows, t0, Y0, budget, rtol, atol, goa
                 n_equal_steps = 0
                 have_lu = False
             # -- the accepted step: samples inside it from BdfDenseOutput
-            j0 = np.searchsorted(tt, t_old, side="right")
-            j1 = min(np.searchsorted(tt, t_new, side="right"), b + 1)
-            m = j1 - j0
-            S = np.empty((k, m, n))
+            j0, S = samples_in_step(tt, t_old, t_new, b, k, n)
+            m = S.shape[1]
             if m > 0:
                 hd = h_abs  # the dense output is built after the step-size update
                 p = np.empty(order)

@@ -134,6 +134,15 @@ def _next_up_gap(t):
 
 
 @_jit
+def samples_in_step(tt, t_old, t_new, b, k, n):
+    """The first sample index inside the step ``(t_old, t_new]`` (at most up to ``tt[b]``) and
+    room for the dense output there: ``(j0, S)``, ``S`` of shape (k, m, n) for its m samples."""
+    j0 = np.searchsorted(tt, t_old, side="right")
+    j1 = min(np.searchsorted(tt, t_new, side="right"), b + 1)
+    return j0, np.empty((k, j1 - j0, n))
+
+
+@_jit
 def take_step(cur_rows, k, n, hit, t_old, t_new, y, y_new, S, j0, tt, goal, goal_radius, bound,
               xs, n_kept, active, t_end, x_end, codes, code_t):
     """``_State.take_step`` for one accepted step of the batch ``cur_rows[:k]`` (shared by the
@@ -366,10 +375,8 @@ def march(field, floats, ints, tt, b, rows, t0, Y0, budget, rtol, atol,
                     h_abs *= _pymax(min_factor, safety * error_norm ** error_exponent)
                     rejected = True
             # -- the accepted step: samples inside it from the dense output (take_step)
-            j0 = np.searchsorted(tt, t_old, side="right")
-            j1 = min(np.searchsorted(tt, t_new, side="right"), b + 1)
-            m = j1 - j0
-            S = np.empty((k, m, n))
+            j0, S = samples_in_step(tt, t_old, t_new, b, k, n)
+            m = S.shape[1]
             if m > 0:
                 for i in range(N):
                     for c in range(4):
@@ -451,17 +458,6 @@ def march_windows(field, floats, ints, tt, edges, w0, stiff, budget, rtol, atol,
         if gave_up != GAVE_UP_NONE:
             return w, gave_up, n_left, rows_left, t_at, Y_at
     return n_win, GAVE_UP_NONE, 0, np.zeros(0, np.int64), 0.0, np.zeros((0, n))
-
-
-@_jit
-def evaluate(E, C, degree, in_scale, out_scale, X):
-    """The polynomial field at states ``X`` (n_points, n_dims), non-finite values kept."""
-    N, n = X.shape
-    out = np.empty((N, n))
-    powers = np.empty((n, degree + 1))
-    for r in range(N):
-        _polynomial_point(X[r], 0, n, E, C, degree, in_scale, out_scale, powers, out[r], 0)
-    return out
 
 
 def pack_polynomial(E, C, in_scale, out_scale) -> tuple[np.ndarray, np.ndarray]:

@@ -21,6 +21,7 @@ its stiff fallback run by a compiled port of scipy's BDF (:mod:`lfdbench._bdf`).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections import Counter
@@ -49,7 +50,8 @@ ENGINE_COUNTS: Counter = Counter()
 
 @dataclass(frozen=True)
 class CompiledField:
-    """A field and its Jacobian as compiled functions, for the integrator's compiled BDF.
+    """A field and its Jacobian as compiled functions, for the integrator's compiled RK45 and
+    BDF.
 
     What a method's optional ``compiled_field()`` hook returns (a :class:`Polynomial` makes
     its own, :meth:`Polynomial.compiled_field`). The two functions are numba cfuncs of the
@@ -183,11 +185,11 @@ def use_engine(engine: str):
 
 
 def warm_up_compiled() -> float:
-    """Load (or, on a cold cache, compile) the compiled RK45 kernels in this process, so
-    that no timed rollout pays for it; returns the seconds taken (0 if already loaded)."""
-    from . import _rk45
+    """Load (or, on a cold cache, compile) the compiled RK45 and BDF kernels in this process,
+    so that no timed rollout pays for it; returns the seconds taken (0 if already loaded)."""
+    from . import _bdf, _rk45
 
-    return _rk45.warm_up()
+    return _rk45.warm_up() + _bdf.warm_up()
 
 
 @dataclass(frozen=True)
@@ -379,9 +381,10 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
         fallback compiled.
     compiled_field : CompiledField, optional
         ``f`` and its Jacobian as compiled functions (a method's optional
-        ``compiled_field()`` hook). With the BDF fallback (the default) and the compiled
-        engine on, the starts that stall the explicit solver are then integrated by a
-        compiled BDF (:mod:`lfdbench._bdf`, scipy's BDF algorithm) instead of scipy's.
+        ``compiled_field()`` hook). With the compiled engine on, the explicit RK45 then runs
+        compiled (as for ``polynomial``), and with the BDF fallback (the default) the starts
+        that stall it are integrated by a compiled BDF (:mod:`lfdbench._bdf`, scipy's BDF
+        algorithm) instead of scipy's.
 
     Returns
     -------
@@ -410,13 +413,13 @@ def integrate_field(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, t: np
                         f"{type(compiled_field).__name__}")
     edges = np.unique(np.linspace(0, len(t) - 1, settings.windows + 1).round().astype(int))
     bound = math.inf if bound is None else float(bound)
-    # the compiled field, built only when a kernel needs it (a polynomial's on first use)
+    # the compiled field, built only when a kernel needs it (a polynomial's on first use, once)
     compiled_of = None
     if compiled_engine_enabled():
         if compiled_field is not None:
             compiled_of = lambda: compiled_field  # noqa: E731
         elif polynomial is not None:
-            compiled_of = polynomial.compiled_field
+            compiled_of = functools.cache(polynomial.compiled_field)
     explicit = compiled_of() if compiled_of is not None and settings.method == "RK45" else None
     stiff_field = compiled_of if settings.fallback == "bdf" else None
     st = _new_state(t, x0, goal, goal_radius, bound)
@@ -595,6 +598,26 @@ def _kernel_state(st: "_State"):
             st.xs, st.n_kept, st.active, st.t_end, st.x_end)
 
 
+def _kernel_march(run, field_args, st: "_State", budget, rtol, atol, ends: _KernelEnds):
+    """A march (see :func:`_run_group`) on a compiled kernel: ``run`` is :func:`_rk45.run_march`
+    or :func:`_bdf.run`, ``field_args`` the compiled field's arguments it takes first (both
+    answer with ``_rk45``'s ``GAVE_UP_*`` codes)."""
+    from . import _rk45
+
+    tt, goal, goal_radius, bound, *arrays = _kernel_state(st)
+    budget, rtol, atol = int(budget), float(rtol), float(atol)
+
+    def march(rows, t0, y0, b):
+        code, n_left, rows_left, t_at, Y_at = run(
+            *field_args, tt, int(b), np.asarray(rows, np.int64), float(t0),
+            np.ascontiguousarray(y0, dtype=float), budget, rtol, atol, goal, goal_radius, bound,
+            *arrays, ends.codes, ends.times)
+        if code == _rk45.GAVE_UP_NONE:
+            return None
+        return rows_left[:n_left], t_at, Y_at[:n_left], _kernel_gave_up(code, budget, t0, tt[b])
+    return march
+
+
 def _explicit_compiled(field: "CompiledField", st: "_State", edges, settings, stiff, stalled,
                        ends: _KernelEnds):
     """Every window's explicit solve on the compiled RK45 (:mod:`lfdbench._rk45`): one call
@@ -606,17 +629,8 @@ def _explicit_compiled(field: "CompiledField", st: "_State", edges, settings, st
     tt, goal, goal_radius, bound, *arrays = _kernel_state(st)
     budget, rtol, atol = int(settings.max_evals), float(settings.rtol), float(settings.atol)
     field_args = (field.field, field.floats, field.ints)
+    march = _kernel_march(_rk45.run_march, field_args, st, budget, rtol, atol, ends)
     edges = np.asarray(edges, np.int64)
-
-    def march(rows, t0, y0, b):
-        code, n_left, rows_left, t_at, Y_at = _rk45.run_march(
-            *field_args, tt, int(b), np.asarray(rows, np.int64), float(t0),
-            np.ascontiguousarray(y0, dtype=float), budget, rtol, atol, goal, goal_radius, bound,
-            *arrays, ends.codes, ends.times)
-        if code == _rk45.GAVE_UP_NONE:
-            return None
-        return rows_left[:n_left], t_at, Y_at[:n_left], _kernel_gave_up(code, budget, t0, tt[b])
-
     w = 0
     while w < len(edges) - 1:
         w, code, n_left, rows_left, t_at, Y_at = _rk45.run_windows(
@@ -637,18 +651,8 @@ def _compiled_bdf_march(field: "CompiledField", st: "_State", budget, rtol, atol
     """A march (see :func:`_run_group`) on the compiled BDF (:mod:`lfdbench._bdf`)."""
     from . import _bdf
 
-    tt, goal, goal_radius, bound, *arrays = _kernel_state(st)
-    budget, rtol, atol = int(budget), float(rtol), float(atol)
-
-    def march(rows, t0, y0, b):
-        code, n_left, rows_left, t_at, Y_at = _bdf.run(
-            field.field, field.jacobian, field.floats, field.ints, tt, int(b),
-            np.asarray(rows, np.int64), float(t0), np.ascontiguousarray(y0, dtype=float),
-            budget, rtol, atol, goal, goal_radius, bound, *arrays, ends.codes, ends.times)
-        if code == _bdf.GAVE_UP_NONE:
-            return None
-        return rows_left[:n_left], t_at, Y_at[:n_left], _kernel_gave_up(code, budget, t0, tt[b])
-    return march
+    return _kernel_march(_bdf.run, (field.field, field.jacobian, field.floats, field.ints), st,
+                         budget, rtol, atol, ends)
 
 
 def _scipy_march(f, st, method, budget, rtol, atol, jac):

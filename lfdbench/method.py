@@ -178,7 +178,8 @@ class Method(Parametrised, abc.ABC):
     #: ``compiled_field() -> lfdbench.integrate.CompiledField`` (numba cfuncs of
     #: ``lfdbench.compiled.field_signatures()`` and the fitted numbers they read, the same
     #: field as ``predict`` and ``jacobian`` to rounding); :meth:`rollout` hands it to the
-    #: integrator, whose BDF fallback then runs compiled (a polynomial needs no such hook)
+    #: integrator, whose RK45 and BDF fallback then run compiled (a polynomial needs no such
+    #: hook)
     compiled_field = None
 
     def skip(self, task) -> tuple[bool, str | None]:

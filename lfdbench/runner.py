@@ -36,7 +36,8 @@ import numpy as np
 from . import registry, slurm
 from .errors import (ConfigError, ContractError, FitFailed, InvalidDemonstrationError,
                      LfdBenchError, OutputError)
-from .integrate import ENGINE_COUNTS, IntegratorSettings, compiled_engine_enabled
+from .integrate import (ENGINE_COUNTS, IntegratorSettings, compiled_engine_enabled,
+                        warm_up_compiled)
 from .records import (FULL_DISK_ERRNOS, RECORD_FORMAT, RUN_SCHEMA, CorruptRecordError,
                       artefact_entry, atomic_write_json, atomic_write_npz, check_artefacts,
                       environment_info, job_lock, now_iso, output_error, read_run_record,
@@ -353,13 +354,12 @@ def _prepare_engines(models: dict, rec: dict):
     """Load the compiled RK45 and BDF before the evaluation times any rollout, if a model
     describes its field as a polynomial (``Method.polynomial``) or as compiled functions
     (``Method.compiled_field``) and the engine is on; record what the load took (from numba's
-    disk cache; an empty cache compiles, ~30 s of CPU)."""
+    disk cache; an empty cache compiles, ~25 s)."""
     if not any(_compiled_kernels_used(m) for m in models.values()):
         return
     from . import _bdf, _rk45
 
-    _rk45.warm_up()
-    _bdf.warm_up()
+    warm_up_compiled()
     rec["integrator"]["compiled"] = {
         "kernel": "lfdbench._rk45 (numba Dormand-Prince RK45, scipy's algorithm) and "
                   "lfdbench._bdf (numba BDF for the stiff fallback, scipy's algorithm)",
@@ -385,10 +385,7 @@ def _import_before_fork(spec: JobSpec, job_cfg: dict):
             pass
     try:
         if _compiled_kernels_used(registry.get_class("method", spec.method_name)):
-            from . import _bdf, _rk45
-
-            _rk45.warm_up()  # numba and the compiled RK45 and BDF, loaded once for every job
-            _bdf.warm_up()
+            warm_up_compiled()  # numba and the compiled RK45 and BDF, once for every job
     except Exception:
         pass
     try:

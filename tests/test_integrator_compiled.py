@@ -185,10 +185,8 @@ def test_polynomial_evaluation_matches_the_polyfield_field():
     X = rng.normal(scale=30.0, size=(50, 2))
     poly = Polynomial(E, coef, 40.0, 40.0)
     np.testing.assert_allclose(poly(X), field(X), rtol=1e-12, atol=1e-12)
-    from lfdbench import _rk45
-
-    np.testing.assert_allclose(_rk45.evaluate(poly.exponents, poly.coef, poly.degree, 40.0, 40.0,
-                                              X), field(X), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(poly.compiled_field().evaluate(X)[0], field(X), rtol=1e-12,
+                               atol=1e-12)  # the kernels' own field
 
 
 def test_vfp_hands_the_integrator_its_own_field():

@@ -393,7 +393,7 @@ class CLFDM(CompiledKernels, Method):
 
     def compiled_field(self):
         """:meth:`predict` and :meth:`jacobian` as compiled functions
-        (:func:`.kernels.clfdm_compiled_field`), for the integrator's compiled BDF."""
+        (:func:`.kernels.clfdm_compiled_field`), for the integrator's compiled RK45 and BDF."""
         self._check_fitted()
         return compiled_kernels().clfdm_compiled_field(self._field_args())
 

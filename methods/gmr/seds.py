@@ -431,7 +431,7 @@ class SEDS(CompiledKernels, Method):
 
     def compiled_field(self):
         """:meth:`predict` and :meth:`jacobian` as compiled functions
-        (:func:`.kernels.gmr_compiled_field`), for the integrator's compiled BDF."""
+        (:func:`.kernels.gmr_compiled_field`), for the integrator's compiled RK45 and BDF."""
         self._check_fitted()
         return compiled_kernels().gmr_compiled_field(self._field_args())
 
