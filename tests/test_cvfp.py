@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
-
+import os
+import subprocess
+import sys
 from unittest import mock
 
 import numpy as np
@@ -309,3 +311,29 @@ def test_an_oversized_contraction_program_stops_at_once_saying_which_degrees_sui
     # the same degree in 2-D is small and solves; VF-P (no SOS program) is never refused
     assert CVFP(degree=5, tau=0.5).fit(_decay_demos(2)).fit_info_["n_coefficients"] == 2 * 20
     assert VFP(degree=5).fit(_decay_demos(7)).fit_info_["n_coefficients"] == 7 * 791
+
+
+_CORE_COUNT_FIT = """
+import hashlib, os, sys
+import numpy as np
+os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:int(sys.argv[1])]))
+from lfdbench import Demonstration
+from lfdbench.methods.polyfield import CVFP
+rng = np.random.default_rng(3)
+t = np.linspace(0.0, 4.0, 400)
+s = t[:, None] / 4.0
+a, b, w = rng.uniform(-1, 1, 6), rng.uniform(-0.5, 0.5, 6), rng.uniform(0.5, 1.5, 6)
+x = a * (1 - s) ** 3 + b * np.sin(np.pi * w * s) * (1 - s) ** 2
+xdot = np.gradient(x, t, axis=0)
+model = CVFP(degree=3, tau=0.1).fit([Demonstration(t, x, xdot)])
+print(hashlib.sha256(model.field_.coef.tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs to compare 1 and 2")
+def test_a_fit_is_the_same_whatever_the_number_of_cores():
+    # 6-D degree 3 is large enough for Clarabel's threaded PSD work: left at its default
+    # (every core), 1 and 2 cores give different coefficients; CVF-P pins one thread
+    digests = [subprocess.run([sys.executable, "-c", _CORE_COUNT_FIT, str(n)], check=True,
+                              capture_output=True, text=True).stdout.split()[-1] for n in (1, 2)]
+    assert digests[0] == digests[1]

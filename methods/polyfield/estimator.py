@@ -622,6 +622,9 @@ class CVFP(PolynomialVectorField):
     display_name = "CVF-P"
     order = 3
     contracting = True
+    #: 3: Clarabel runs on one thread (``sos.DEFAULT_OPTIONS``), so a fit no longer depends
+    #: on the machine's core count
+    version = "3"
     param_constraints = {
         **PATH_AND_FIELD_CONSTRAINTS,
         "tau": Interval(float, 0, None, closed="neither"),

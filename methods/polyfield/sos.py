@@ -66,7 +66,12 @@ FORMULATIONS = ("auto", "direct", "cvxpy")
 #: sits at the edge of double precision for these programs (it stalls at gap ~1.2e-8 on some
 #: LASA shapes and reports AlmostSolved); SCS's own 1e-4 is too loose for the certificate
 #: (certified rate 0.9988 tau on Angle). The certificate is checked independently anyway.
-DEFAULT_OPTIONS = {"CLARABEL": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7},
+#: Clarabel's ``max_threads`` defaults to every core the process may use, and its threaded
+#: operations on large PSD blocks sum in a thread-dependent order: a 7-D degree-3 fit moved
+#: its coefficients by 8-19 % between 1, 2, 4 and 8 threads (an ill-conditioned program), so
+#: one thread keeps a fit the same on every machine (and costs less CPU: 5.1 s instead of 7.8).
+DEFAULT_OPTIONS = {"CLARABEL": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7,
+                                "max_threads": 1},
                    "SCS": {"eps_abs": 1e-6, "eps_rel": 1e-6}}
 
 
