@@ -337,3 +337,32 @@ def test_a_fit_is_the_same_whatever_the_number_of_cores():
     digests = [subprocess.run([sys.executable, "-c", _CORE_COUNT_FIT, str(n)], check=True,
                               capture_output=True, text=True).stdout.split()[-1] for n in (1, 2)]
     assert digests[0] == digests[1]
+
+
+_THREADS_FIT = """
+import hashlib
+import numpy as np
+from lfdbench import Demonstration
+from lfdbench.methods.polyfield import CVFP
+rng = np.random.default_rng(0)
+t = np.linspace(0.0, 4.0, 400)
+s = t[:, None] / 4.0
+a, b, w = rng.uniform(-1, 1, 7), rng.uniform(-0.5, 0.5, 7), rng.uniform(0.5, 1.5, 7)
+x = a * (1 - s) ** 3 + b * np.sin(np.pi * w * s) * (1 - s) ** 2
+model = CVFP(degree=2, tau=0.1, solver="SCS", solver_options={"max_iters": 300}, ridge=1e-6)
+model.fit([Demonstration(t, x, np.gradient(x, t, axis=0))])
+print(hashlib.sha256(model.field_.coef.tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs for 2 threads")
+def test_an_scs_fit_is_the_same_whatever_the_thread_settings():
+    # SCS ships its own OpenBLAS, threaded as the environment says: on this 7-D program 1 and
+    # 2 threads give other iterates (and numpy's BLAS threads other rounding in the program),
+    # so a fit runs single-threaded whoever calls it
+    digests = []
+    for n in ("1", "2"):
+        env = {**os.environ, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n}
+        digests.append(subprocess.run([sys.executable, "-c", _THREADS_FIT], check=True, env=env,
+                                      capture_output=True, text=True).stdout.split()[-1])
+    assert digests[0] == digests[1]

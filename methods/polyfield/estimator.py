@@ -21,7 +21,7 @@ from typing import Any, ClassVar, Sequence
 import numpy as np
 
 from lfdbench import (Boolean, Check, ConfigError, Demonstration, FitFailed, Interval, Mapping,
-                      Method, Options, Polynomial, String, validate_demos)
+                      Method, Options, Polynomial, String, single_threaded, validate_demos)
 
 from . import lyapunov, sos, tube
 from .basis import MonomialBasis
@@ -117,6 +117,12 @@ class PolynomialVectorField(Method):
         demos : sequence of Demonstration
             ``t`` (n_steps,), ``x``, ``xdot`` (n_steps, n_dims), in data units.
         """
+        # one thread for every pool (numpy's BLAS, SCS's own OpenBLAS): their thread counts
+        # change the rounding, which a large or iteration-limited program amplifies
+        with single_threaded():
+            return self._fit(demos)
+
+    def _fit(self, demos: Sequence[Demonstration]) -> "PolynomialVectorField":
         t_start = time.perf_counter()
         self.validate_params()
         demos = validate_demos(demos)
