@@ -39,9 +39,9 @@ from .errors import (ConfigError, ContractError, FitFailed, InvalidDemonstration
 from .integrate import (ENGINE_COUNTS, IntegratorSettings, compiled_engine_enabled,
                         warm_up_compiled)
 from .records import (FULL_DISK_ERRNOS, RECORD_FORMAT, RUN_SCHEMA, CorruptRecordError,
-                      artefact_entry, atomic_write_json, atomic_write_npz, check_artefacts,
-                      environment_info, job_lock, now_iso, output_error, read_run_record,
-                      remove_stale_temps, schema_problem, to_jsonable)
+                      artefact_entry, atomic_write_json, atomic_write_npz, blas_info,
+                      check_artefacts, environment_info, job_lock, now_iso, output_error,
+                      read_run_record, remove_stale_temps, schema_problem, to_jsonable)
 
 #: config keys that steer execution but do not change a job's result
 EXECUTION_KEYS = ("force", "retry_failed", "timeout_s", "name", "output_root", "figures",
@@ -788,6 +788,10 @@ def _finish(rec: dict, job_dir: Path, t_start: float | None, written=()) -> dict
     job_dir = Path(job_dir)
     if t_start is not None:
         rec["timings"]["total_s"] = time.time() - t_start
+    if isinstance(rec.get("environment"), dict):
+        # the BLAS libraries as the job leaves them: a plugin may load its own (SCS ships one,
+        # and its iterates depend on that library's kernels)
+        rec["environment"] = {**rec["environment"], "blas": blas_info()}
     artefacts = {}
     for path in written:
         path = Path(path)

@@ -1627,3 +1627,16 @@ def test_the_record_names_the_blas_kernels_the_fit_ran_on(monkeypatch):
         assert sorted(lib) == ["api", "architecture", "library", "version"]
         assert lib["api"] and lib["library"]
     assert "blas" in environment_info() and json.dumps(environment_info())
+
+
+def test_the_record_names_the_blas_libraries_loaded_during_the_job(monkeypatch, job_dir):
+    # the environment is gathered once per process, before any job; a library a plugin loads
+    # during its fit (SCS's own OpenBLAS) is listed by the record the job writes at its end
+    later = {"OPENBLAS_CORETYPE": None,
+             "libraries": [{"api": "openblas", "version": "0.3.15", "architecture": "Haswell",
+                            "library": "libopenblas-loaded-by-a-plugin.so"}]}
+    environment_info()
+    monkeypatch.setattr(runner, "blas_info", lambda: later)
+    rec = run(cfg(), job_dir)
+    assert rec["environment"]["blas"] == later
+    assert environment_info()["blas"] != later  # the process-wide copy is left alone
