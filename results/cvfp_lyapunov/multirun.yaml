@@ -18,7 +18,7 @@ hydra:
     max_nbytes: null
     mmap_mode: r
   sweeper:
-    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    _target_: hydra_plugins.lfdbench_launcher.sweeper.CheckedSweeper
     max_batch_size: null
     params:
       task.shape: Angle,BendedLine,CShape,DoubleBendedLine,GShape,JShape,JShape_2,Khamesh,LShape,Leaf_1,Leaf_2,Line,Multi_Models_1,Multi_Models_2,Multi_Models_3,Multi_Models_4,NShape,PShape,RShape,Saeghe,Sharpc,Sine,Snake,Spoon,Sshape,Trapezoid,WShape,Worm,Zshape,heee
@@ -126,10 +126,12 @@ hydra:
     hydra: []
     task:
     - +experiment=cvfp_lyapunov
+    - output_root=/work/runs/r11/cvfp_lyapunov
+    - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=cvfp_lyapunov
+    override_dirname: +experiment=cvfp_lyapunov,output_root=/work/runs/r11/cvfp_lyapunov,progress=false
     id: ???
     num: ???
     config_name: config
@@ -143,7 +145,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/wt-slurm14b
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -165,7 +167,7 @@ hydra:
       hydra/hydra_logging: default
       hydra/hydra_help: default
       hydra/help: default
-      hydra/sweeper: basic
+      hydra/sweeper: lfdbench
       hydra/launcher: local_parallel
       hydra/output: default
   verbose: false
@@ -213,10 +215,10 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: cvfp_lyapunov
-output_root: results
+output_root: /work/runs/r11/cvfp_lyapunov
 force: false
 retry_failed: false
 timeout_s: 1800
 figures: false
 save_rollouts: true
-progress: true
+progress: false

@@ -128,12 +128,12 @@ hydra:
     hydra: []
     task:
     - +experiment=cvfp_sensitivity
-    - output_root=/work/runs/r9s
+    - output_root=/work/runs/r11/cvfp_sensitivity
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=cvfp_sensitivity,output_root=/work/runs/r9s,progress=false
+    override_dirname: +experiment=cvfp_sensitivity,output_root=/work/runs/r11/cvfp_sensitivity,progress=false
     id: ???
     num: ???
     config_name: config
@@ -217,7 +217,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: cvfp_sensitivity
-output_root: /work/runs/r9s
+output_root: /work/runs/r11/cvfp_sensitivity
 force: false
 retry_failed: false
 timeout_s: 1800

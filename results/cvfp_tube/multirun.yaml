@@ -18,7 +18,7 @@ hydra:
     max_nbytes: null
     mmap_mode: r
   sweeper:
-    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    _target_: hydra_plugins.lfdbench_launcher.sweeper.CheckedSweeper
     max_batch_size: null
     params:
       task.shape: Angle,BendedLine,CShape,DoubleBendedLine,GShape,JShape,JShape_2,Khamesh,LShape,Leaf_1,Leaf_2,Line,Multi_Models_1,Multi_Models_2,Multi_Models_3,Multi_Models_4,NShape,PShape,RShape,Saeghe,Sharpc,Sine,Snake,Spoon,Sshape,Trapezoid,WShape,Worm,Zshape,heee
@@ -126,10 +126,12 @@ hydra:
     hydra: []
     task:
     - +experiment=cvfp_tube
+    - output_root=/work/runs/r11/cvfp_tube
+    - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=cvfp_tube
+    override_dirname: +experiment=cvfp_tube,output_root=/work/runs/r11/cvfp_tube,progress=false
     id: ???
     num: ???
     config_name: config
@@ -143,7 +145,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/wt-slurm14b
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -165,7 +167,7 @@ hydra:
       hydra/hydra_logging: default
       hydra/hydra_help: default
       hydra/help: default
-      hydra/sweeper: basic
+      hydra/sweeper: lfdbench
       hydra/launcher: local_parallel
       hydra/output: default
   verbose: false
@@ -184,6 +186,8 @@ method:
   ridge: 0.0
   tau_margin: 0.0
   tube_radius: 2.0
+  lyapunov: null
+  lyapunov_rate: 0.01
 task:
   name: lasa
   shape: Angle
@@ -211,10 +215,10 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: cvfp_tube
-output_root: results
+output_root: /work/runs/r11/cvfp_tube
 force: false
 retry_failed: false
 timeout_s: 1800
 figures: false
 save_rollouts: true
-progress: true
+progress: false

@@ -7,7 +7,7 @@ hydra:
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
   sweeper:
-    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    _target_: hydra_plugins.lfdbench_launcher.sweeper.CheckedSweeper
     max_batch_size: null
     params:
       task.condition: home,noise_0.05,noise_0.1,obstacle_static,obstacle_moving
@@ -115,11 +115,12 @@ hydra:
     hydra: []
     task:
     - +experiment=iiwa_fig6_vfp
+    - output_root=/work/runs/r11/iiwa_fig6
     - progress=false
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=iiwa_fig6_vfp,progress=false
+    override_dirname: +experiment=iiwa_fig6_vfp,output_root=/work/runs/r11/iiwa_fig6,progress=false
     id: ???
     num: ???
     config_name: config
@@ -155,7 +156,7 @@ hydra:
       hydra/hydra_logging: default
       hydra/hydra_help: default
       hydra/help: default
-      hydra/sweeper: basic
+      hydra/sweeper: lfdbench
       hydra/launcher: basic
       hydra/output: default
   verbose: false
@@ -225,7 +226,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: iiwa_fig6
-output_root: results
+output_root: /work/runs/r11/iiwa_fig6
 force: false
 retry_failed: false
 timeout_s: 1800

@@ -127,12 +127,13 @@ hydra:
     hydra: []
     task:
     - +experiment=lasa_all
-    - output_root=/work/runs/r13
+    - output_root=/work/runs/r11/lasa_all
     - progress=false
+    - method=cvfp
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=lasa_all,output_root=/work/runs/r13,progress=false
+    override_dirname: +experiment=lasa_all,method=cvfp,output_root=/work/runs/r11/lasa_all,progress=false
     id: ???
     num: ???
     config_name: config
@@ -161,7 +162,7 @@ hydra:
     choices:
       experiment: lasa_all
       task: lasa
-      method: vfp
+      method: cvfp
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
@@ -173,13 +174,22 @@ hydra:
       hydra/output: default
   verbose: false
 method:
-  name: vfp
+  name: cvfp
   degree: 5
+  tau: 1.0
+  metric: null
+  solver: CLARABEL
+  solver_options: null
+  formulation: auto
   path_degree: 1
   path_pieces: null
   path_tol: 0.02
   goal_equilibrium: true
   ridge: 0.0
+  tau_margin: 0.0
+  tube_radius: null
+  lyapunov: null
+  lyapunov_rate: 0.01
 task:
   name: lasa
   shape: Angle
@@ -207,7 +217,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: lasa_all
-output_root: /work/runs/r13
+output_root: /work/runs/r11/lasa_all
 force: false
 retry_failed: false
 timeout_s: 1800

@@ -115,12 +115,13 @@ hydra:
     hydra: []
     task:
     - +experiment=paper_table1
-    - output_root=/work/runs/r12
+    - output_root=/work/runs/r11/paper_table1
     - progress=false
+    - method=cvfp
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=paper_table1,output_root=/work/runs/r12,progress=false
+    override_dirname: +experiment=paper_table1,method=cvfp,output_root=/work/runs/r11/paper_table1,progress=false
     id: ???
     num: ???
     config_name: config
@@ -149,7 +150,7 @@ hydra:
     choices:
       experiment: paper_table1
       task: lasa
-      method: vfp
+      method: cvfp
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
@@ -161,13 +162,22 @@ hydra:
       hydra/output: default
   verbose: false
 method:
-  name: vfp
+  name: cvfp
   degree: 5
+  tau: 1.0
+  metric: null
+  solver: CLARABEL
+  solver_options: null
+  formulation: auto
   path_degree: 1
   path_pieces: null
   path_tol: 0.02
   goal_equilibrium: true
   ridge: 0.0
+  tau_margin: 0.0
+  tube_radius: null
+  lyapunov: null
+  lyapunov_rate: 0.01
 task:
   name: lasa
   shape: Angle
@@ -195,7 +205,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: paper_table1
-output_root: /work/runs/r12
+output_root: /work/runs/r11/paper_table1
 force: false
 retry_failed: false
 timeout_s: 1800
