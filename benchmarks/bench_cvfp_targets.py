@@ -53,10 +53,18 @@ def fit_once(make, demos):
     return time.process_time() - c0, model
 
 
-def summary(cpus, model) -> dict:
+def solver_seconds(model) -> float | None:
+    """The solver's own ``solve()`` call in a fit (wall seconds; one thread, see
+    ``sos.DEFAULT_OPTIONS``): what is left of a fit with no work of ours around it."""
+    return (model.fit_info_.get("solve") or {}).get("solve_s")
+
+
+def summary(cpus, model, solver_s=()) -> dict:
     info = model.fit_info_
     solve, cert = info.get("solve", {}), info.get("certificate", {}) or {}
+    solver_s = [t for t in solver_s if t is not None]
     return {"cpu_median_s": statistics.median(cpus), "cpu_all_s": cpus,
+            "solver_solve_median_s": statistics.median(solver_s) if solver_s else None,
             "iterations": solve.get("iterations"), "status": solve.get("status"),
             "failed": info.get("failed"), "verified": cert.get("verified"),
             "certified_rate": cert.get("certified_rate"), "loss": info.get("loss"),
@@ -67,13 +75,15 @@ def summary(cpus, model) -> dict:
 
 def paired(make_a, make_b, demos, repeats):
     """Fit a and b alternately ``repeats`` times each; their summaries and how b moves the fit."""
-    ca, cb = [], []
+    ca, cb, sa, sb = [], [], [], []
     for _ in range(repeats):
         t, ma = fit_once(make_a, demos)
         ca.append(t)
+        sa.append(solver_seconds(ma))
         t, mb = fit_once(make_b, demos)
         cb.append(t)
-    a, b = summary(ca, ma), summary(cb, mb)
+        sb.append(solver_seconds(mb))
+    a, b = summary(ca, ma, sa), summary(cb, mb, sb)
     moved = {}
     if a["loss"] is not None and b["loss"] is not None:
         X = np.vstack([d.x for d in demos])
@@ -162,31 +172,43 @@ def main(argv=None) -> int:
               f"{ {k: f'{v:.1e}' for k, v in moved.items()} }", flush=True)
         return a, b
 
-    # -- Angle: the direct program against the same program through cvxpy, alternated
+    # -- Angle: fits alone (alternated with cvxpy's, whose allocations slow the fits after
+    # them, a direct fit measures about 1.5x its time alone), then the ratio, alternated
+    cpus, solver, model = [], [], None
+    for _ in range(reps):
+        t, model = fit_once(CVFP, angle)
+        cpus.append(t)
+        solver.append(solver_seconds(model))
+    alone = summary(cpus, model, solver)
+    target("Angle d=5 fit CPU median (s)", alone["cpu_median_s"], 0.05,
+           f"verified {alone['verified']}, {alone['iterations']} iterations")
     direct, modelled = lever("formulation cvxpy (the same program through cvxpy + Clarabel)",
                              "Angle d=5", CVFP, lambda: CVFP(formulation="cvxpy"), angle, reps)
-    target("Angle d=5 fit CPU median (s)", direct["cpu_median_s"], 0.05,
-           f"verified {direct['verified']}, {direct['iterations']} iterations")
-    target("Angle d=5: direct / cvxpy+Clarabel (same program)",
+    target("Angle d=5: direct / cvxpy+Clarabel (same program, alternated)",
            direct["cpu_median_s"] / modelled["cpu_median_s"], 0.1,
-           f"cvxpy+Clarabel {modelled['cpu_median_s']:.4f} s")
+           f"cvxpy+Clarabel {modelled['cpu_median_s']:.4f} s, direct {direct['cpu_median_s']:.4f} s")
     # -- 7-D
-    for d, limit, extra in ((2, 0.4, {}), (3, 2.0, {})):
-        cpus, model = [], None
+    floors = [floor_row("Angle d=5 fit", alone, 0.05)]
+    floors.append({**floor_row("Angle d=5: direct / cvxpy+Clarabel (alternated)", direct, 0.1),
+                   "fit_s": direct["cpu_median_s"] / modelled["cpu_median_s"],
+                   "solver_s": direct["solver_solve_median_s"] / modelled["cpu_median_s"]})
+    for d, limit, extra in ((2, 0.4, {}), (3, 2.0, {}), (3, 2.0, {"ridge": 1e-6})):
+        cpus, solver, model = [], [], None
         for _ in range(3 if d == 2 else 2):
             t, model = fit_once(lambda: CVFP(degree=d, tau=0.1, **extra), joints)
             cpus.append(t)
-        s = summary(cpus, model)
-        target(f"7-D d={d} fit CPU median (s)", s["cpu_median_s"], limit,
-               f"verified {s['verified']}, {s['iterations']} iterations, {s['sos_form']}")
-    cpus, model = [], None
-    for _ in range(2):
-        t, model = fit_once(lambda: CVFP(degree=3, tau=0.1, ridge=1e-6), joints)
-        cpus.append(t)
-    s = summary(cpus, model)
-    target("7-D d=3 with ridge 1e-6 (the iiwa experiments' ridge), CPU median (s)",
-           s["cpu_median_s"], 2.0,
-           f"verified {s['verified']}, {s['iterations']} iterations (not the default settings)")
+            solver.append(solver_seconds(model))
+        s = summary(cpus, model, solver)
+        if extra:
+            name = "7-D d=3 with ridge 1e-6 (the iiwa experiments' ridge), CPU median (s)"
+            note = f"verified {s['verified']}, {s['iterations']} iterations (not the default settings)"
+        else:
+            name = f"7-D d={d} fit CPU median (s)"
+            note = f"verified {s['verified']}, {s['iterations']} iterations, {s['sos_form']}"
+        target(name, s["cpu_median_s"], limit, note)
+        if d == 3:
+            floors.append(floor_row(name.replace(", CPU median (s)", "").replace(
+                " fit CPU median (s)", " fit"), s, limit))
     if not args.quick:
         t, model = fit_once(lambda: CVFP(degree=4, tau=0.1, ridge=1e-6), joints)
         s = summary([t], model)
@@ -209,6 +231,13 @@ def main(argv=None) -> int:
           angle, reps)
     lever("path_tol 0.02 -> 0.04 (fewer pieces)", "Angle d=5", CVFP,
           lambda: CVFP(path_tol=0.04), angle, reps)
+    _, together = lever(
+        "tolerances 1e-5, iterative refinement off and path_tol 0.04 together", "Angle d=5",
+        CVFP, lambda: CVFP(path_tol=0.04, solver_options={
+            "tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-5,
+            "iterative_refinement_enable": False}), angle, reps)
+    floors.append({**floor_row("Angle d=5 fit, the three number-moving levers together",
+                               together, 0.05), "moves_numbers": True})
     lever("Clarabel direct_solve_method faer (1 thread)", "Angle d=5", CVFP,
           lambda: CVFP(solver_options={"direct_solve_method": "faer", "max_threads": 1}),
           angle, reps)
@@ -216,6 +245,9 @@ def main(argv=None) -> int:
           lambda: CVFP(degree=2, tau=0.1),
           lambda: CVFP(degree=2, tau=0.1, solver_options={"direct_solve_method": "faer",
                                                           "max_threads": 1}), joints, 3)
+    for row in floors:
+        print(f"FLOOR {row['target']}: fit {row['fit_s']:.4g}, the solver's own solve "
+              f"{row['solver_s']:.4g} (limit {row['limit']})", flush=True)
     floor = cone_floor([6, 4] * 47, reps)
     floor["by_size"] = {k: cone_floor([k] * 47, reps)["per_cone_iteration_us"]
                         for k in (2, 4, 6, 8, 10)}
@@ -228,9 +260,9 @@ def main(argv=None) -> int:
     atomic_write_text(args.out / "cvfp_targets.json", json.dumps(
         {"command": COMMAND, "started": started, "machine": mach, "load_start": load_start,
          "load_end": load_end, "fresh_process": fresh, "targets": targets, "levers": levers,
-         "cone_floor": floor}, indent=1, default=str) + "\n")
-    _write_markdown(args.out / "cvfp_targets.md", targets, levers, floor, fresh, mach, started,
-                    load_start, load_end, reps)
+         "cone_floor": floor, "solver_floors": floors}, indent=1, default=str) + "\n")
+    _write_markdown(args.out / "cvfp_targets.md", targets, levers, floor, floors, fresh, mach,
+                    started, load_start, load_end, reps)
     print(f"wrote {args.out / 'cvfp_targets.md'} and .json")
     return 0
 
@@ -240,7 +272,14 @@ def _gram(model):
     return model
 
 
-def _write_markdown(path, targets, levers, floor, fresh, mach, started, load_start, load_end,
+def floor_row(target: str, fit: dict, limit: float) -> dict:
+    """A target beside the part of its fit no change of ours can remove: the solver's solve."""
+    return {"target": target, "limit": limit, "fit_s": fit["cpu_median_s"],
+            "solver_s": fit["solver_solve_median_s"], "iterations": fit["iterations"],
+            "moves_numbers": False}
+
+
+def _write_markdown(path, targets, levers, floor, floors, fresh, mach, started, load_start, load_end,
                     reps):
     from lfdbench import atomic_write_text
 
@@ -270,6 +309,30 @@ def _write_markdown(path, targets, levers, floor, fresh, mach, started, load_sta
         lines.append(f"| {t['target']} | {f(t['value'], 4)} | {t['limit']} | "
                      f"{'**met**' if t['met'] else '**not met**'} | {t['note']} |")
     lines += [
+        "",
+        "## The solver's own solve under each target",
+        "",
+        "The part of a fit that no change on lfdbench's side (paths, assembling the program, "
+        "the certificate) can remove while the program and the solver stay what they are: "
+        "Clarabel's `solve()` alone (wall seconds on one thread, medians over the same fits; "
+        "the ratio row divides by the cvxpy fit).",
+        "",
+        "| target | fit | solver's solve | rest of the fit | iterations | limit | "
+        "the solver's solve alone is over the limit | moves CVF-P's numbers |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in floors:
+        lines.append(f"| {r['target']} | {f(r['fit_s'], 4)} | {f(r['solver_s'], 4)} | "
+                     f"{f(r['fit_s'] - r['solver_s'], 3)} | {r['iterations']} | {r['limit']} | "
+                     f"{'yes' if r['solver_s'] > r['limit'] else 'no'} | "
+                     f"{'yes' if r['moves_numbers'] else 'no'} |")
+    lines += [
+        "",
+        "Where the solver's solve alone is over the limit, the target is below what Clarabel "
+        "needs for this program: meeting it takes another program (fewer pieces, looser "
+        "tolerances: the number-moving levers, whose row above has all three together) or "
+        "another solver (SCS, the other open-source one our direct interface drives, took "
+        "8-36x Clarabel's time when #15 was opened).",
         "",
         f"First fit in a fresh process (CPU): imports and loading Angle "
         f"{fresh['imports_and_load_s']:.3f} s, first fit {fresh['first_fit_s']:.3f} s, second "

@@ -25,6 +25,8 @@ Writes ``results/benchmarks/integration_speed.md`` and ``integration_speed.json`
 from __future__ import annotations
 
 import argparse
+import copy
+import dataclasses
 import json
 import os
 import statistics
@@ -90,20 +92,9 @@ def time_speed(method: str, repeats: int) -> dict:
     return out
 
 
-def compare_evaluation(method: str, shape: str) -> dict:
-    from lfdbench.integrate import use_engine
-    from lfdbench.report import format_value
-    from lfdbench.tasks.lasa import LASA
-
-    task = LASA(shape=shape).load()
-    model = fit(method, task)
-    res, cpu = {}, {}
-    for e in ENGINES:
-        with use_engine(e):
-            c0 = time.process_time()
-            res[e] = task.evaluate({"main": model})
-            cpu[e] = time.process_time() - c0
-    a, b = res["scipy"], res["compiled"]
+def largest_difference(a, b) -> tuple[float, bool, dict | None]:
+    """The largest difference of any sample of any rollout of two evaluations (mm), whether
+    every rollout kept the same number of samples, and where the largest one is."""
     max_dx, same_len, where = 0.0, True, None
     for key, xa in a.arrays.items():
         if not key.endswith("/x"):
@@ -121,6 +112,30 @@ def compare_evaluation(method: str, shape: str) -> dict:
             max_dx = float(d[j])
             where = {"rollout": key[:-2], "sample": j, "n_samples": len(xa),
                      "norm_x_mm": float(np.linalg.norm(xa[j]))}
+    return max_dx, same_len, where
+
+
+def compare_evaluation(method: str, shape: str) -> dict:
+    from lfdbench.integrate import use_engine
+    from lfdbench.report import format_value
+    from lfdbench.tasks.lasa import LASA
+
+    task = LASA(shape=shape).load()
+    model = fit(method, task)
+    res, cpu = {}, {}
+    for e in ENGINES:
+        with use_engine(e):
+            c0 = time.process_time()
+            res[e] = task.evaluate({"main": model})
+            cpu[e] = time.process_time() - c0
+    a, b = res["scipy"], res["compiled"]
+    max_dx, same_len, where = largest_difference(a, b)
+    # the rollouts' own sensitivity to rounding: scipy again, every coefficient one ulp up
+    nudged = copy.deepcopy(model)
+    f = model.field_
+    nudged.field_ = dataclasses.replace(f, coef=np.nextafter(f.coef, np.inf))
+    with use_engine("scipy"):
+        rounding_dx = largest_difference(a, task.evaluate({"main": nudged}))[0]
 
     def ends(r):
         d = r.details
@@ -135,7 +150,7 @@ def compare_evaluation(method: str, shape: str) -> dict:
                    for v in a.details[part].values()) + \
         sum("by BDF" in (g.get("message") or "") for g in a.details["grid"])
     return {"method": method, "shape": shape, "cpu_s": cpu, "speedup": cpu["scipy"] / cpu["compiled"],
-            "max_dx_mm": max_dx, "max_dx_at": where, "same_sample_counts": same_len, "same_ends": ends(a) == ends(b),
+            "max_dx_mm": max_dx, "max_dx_at": where, "rounding_dx_mm": rounding_dx, "same_sample_counts": same_len, "same_ends": ends(a) == ends(b),
             "metrics_printed_differ": differ, "diverged": a.metrics["DivergedRollouts"],
             "bdf_rollouts": fallback,
             "IntegrationSpeed": {e: res[e].metrics["IntegrationSpeed"] for e in ENGINES}}
@@ -178,15 +193,18 @@ def to_markdown(speed: list[dict], evals: list[dict], meta: dict) -> str:
         "All 30 rollouts of one job (7 reproduction, 7 long to 30 T, 16 grid), each engine "
         "once. `max |dx|`: largest difference of any sample of any rollout (mm); ends: every "
         "rollout's status and goal time identical; printed metrics: every metric but the two "
-        "timings formats the same as in the tables.", "",
+        "timings formats the same as in the tables. `rounding`: the same largest difference "
+        "between two scipy runs whose fields differ only in the last bit of every coefficient "
+        "(`numpy.nextafter`), what rounding alone moves these rollouts by.", "",
         "| shape | method | scipy CPU s | compiled CPU s | speed-up | max abs dx (mm) | "
-        "same samples | same ends | printed metrics differ | diverged | BDF rollouts |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "rounding (mm) | same samples | same ends | printed metrics differ | diverged | "
+        "BDF rollouts |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in evals:
         lines.append(f"| {r['shape']} | {r['method']} | {r['cpu_s']['scipy']:.2f} | "
                      f"{r['cpu_s']['compiled']:.2f} | {r['speedup']:.1f}x | {r['max_dx_mm']:.2g} | "
-                     f"{'yes' if r['same_sample_counts'] else 'NO'} | "
+                     f"{r['rounding_dx_mm']:.2g} | {'yes' if r['same_sample_counts'] else 'NO'} | "
                      f"{'yes' if r['same_ends'] else 'NO'} | "
                      f"{', '.join(r['metrics_printed_differ']) or 'none'} | {r['diverged']} | "
                      f"{r['bdf_rollouts']} |")
@@ -205,14 +223,19 @@ def to_markdown(speed: list[dict], evals: list[dict], meta: dict) -> str:
             w = r["max_dx_at"]
             lines.append(f"- {r['shape']} {r['method']}: {r['max_dx_mm']:.2g} mm in `{w['rollout']}` "
                          f"at sample {w['sample']} of {w['n_samples']}, |x| = {w['norm_x_mm']:.1f} mm "
-                         f"(relative {r['max_dx_mm'] / w['norm_x_mm']:.1g}; rtol is 1e-6)")
+                         f"(relative {r['max_dx_mm'] / w['norm_x_mm']:.1g}; rtol is 1e-6); "
+                         f"one ulp on the coefficients moves the scipy rollouts by "
+                         f"{r['rounding_dx_mm']:.2g} mm")
         lines += ["", "Both engines run the same algorithm but sum in different orders (numpy's "
                   "BLAS kernels against the kernel's loops), so they agree to rounding until an "
                   "accept/reject decision at the tolerance flips; from there they differ by the "
                   "integration error itself. These rollouts spend the 30 T creeping into a "
                   "spurious attractor away from the goal (about 1e-3 mm of motion over their "
                   "last 3000 samples), along a direction the field barely contracts, so such a "
-                  "difference does not decay there.", ""]
+                  "difference does not decay there. Where one ulp on the coefficients moves "
+                  "scipy's own rollouts by as much or more, the engines agree as closely as "
+                  "these rollouts can be computed at all: that is the floor of the 1e-4 mm "
+                  "target, not something a third engine could beat.", ""]
     lines += ["Wall against CPU time: at this load the wall times are inflated by the other "
               "jobs; the metric IntegrationSpeed is wall time, which on a quiet machine is close "
               "to the CPU time. The whole evaluation gains less than the rollouts: its other "
