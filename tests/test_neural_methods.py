@@ -176,3 +176,30 @@ def test_compilation_cache_loads_the_same_program_in_a_new_process(tmp_path):
     assert any((tmp_path / "cache" / "xla").iterdir())
     for a, b, c in zip(off[1], cold[1], warm[1]):
         assert np.array_equal(a, b) and np.array_equal(b, c)
+
+
+_FIT_ON_CPUS = """
+import hashlib, os, sys
+import numpy as np
+os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:int(sys.argv[1])]))
+from lfdbench import registry
+task = registry.make("task", "lasa", {"shape": "Angle"}).load()
+model = registry.make("method", "nnbc", dict(hidden=[64, 64], n_iter=100, subsample=10,
+                                             seed=0)).fit(task.train_)
+print(model.fit_info()["xla_pool_threads"],
+      hashlib.sha256(np.asarray(model.predict(task.train_[0].x)).tobytes()).hexdigest())
+"""
+
+
+def test_a_fit_is_the_same_whatever_the_number_of_cpus():
+    """XLA's thread pool splits reductions by its size, the CPUs the process has when the
+    backend starts: with the pool left to that, this fit differs between 1 and 2 CPUs."""
+    import os
+    import subprocess
+    import sys
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs 2 CPUs to compare 1 and 2")
+    outs = [subprocess.run([sys.executable, "-c", _FIT_ON_CPUS, n], capture_output=True,
+                           text=True, check=True).stdout.split()[-2:] for n in ("1", "2")]
+    assert outs[0] == outs[1] and outs[0][0] == "1"

@@ -15,7 +15,12 @@ bit-identical parameters on the same machine with the same JAX and jaxlib.
 XLA does not promise the same bits across CPU types, thread counts or
 versions: the CPU backend picks its kernels (and the order of the sums in a
 matrix product or a reduction) for the instruction set it finds, and its
-multi-threaded Eigen kernels split reductions by the number of threads.
+thread pool splits the work by its size, which is the number of CPUs the process
+may use when the backend starts (NN-BC's and SDD's fits on Angle differed
+between 1 and 2 CPUs; ``XLA_FLAGS`` thread settings did not change that). So the
+backend is started on one CPU (:func:`_start_backend_on_one_cpu`): its pool has
+one thread whatever the machine, the process gets its CPUs back at once, and the
+fit info records ``xla_pool_threads``. What is left is the CPU type and versions.
 
 Compilation cache: importing this module points JAX's persistent compilation
 cache at ``$LFDBENCH_CACHE/xla`` (default ``~/.cache/lfdbench/xla``), with
@@ -83,6 +88,29 @@ def _set_up_jax():
     real_jax.config.update("jax_platforms", "cpu")
     CACHE_FOLDER = _enable_compilation_cache(real_jax)
     real_jax.monitoring.register_event_listener(_count_cache_event)
+    _start_backend_on_one_cpu(real_jax)
+
+
+#: the size of the XLA CPU backend's thread pool: 1 if lfdbench started the backend, None if
+#: it was running before (then it has one thread per CPU the process had at its start)
+XLA_POOL_THREADS: int | None = None
+
+
+def _start_backend_on_one_cpu(real_jax):
+    """Start XLA's CPU backend while the process may use one CPU, so that its thread pool (sized
+    then, and splitting every reduction by its size) has one thread on every machine."""
+    global XLA_POOL_THREADS
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized() or not hasattr(os, "sched_setaffinity"):
+        return
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        real_jax.devices()
+    finally:
+        os.sched_setaffinity(0, cpus)
+    XLA_POOL_THREADS = 1
 
 
 # -- persistent compilation cache ---------------------------------------------------------
@@ -335,7 +363,7 @@ class NeuralFieldMethod(Method):
         self.n_dims_ = int(X.shape[1])
         self.params_ = to_numpy(params)
         info.update({"n_samples": int(len(X)), "seed": seed, "dtype": "float32",
-                     "libraries": library_versions(),
+                     "libraries": library_versions(), "xla_pool_threads": XLA_POOL_THREADS,
                      "seconds": time.perf_counter() - start})
         self.fit_info_ = info
         return self

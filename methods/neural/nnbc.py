@@ -38,7 +38,8 @@ class NNBC(NeuralFieldMethod):
     name = "nnbc"
     display_name = "NN/BC"
     order = 7
-    version = "1"
+    #: 2: XLA's thread pool has one thread on every machine (common._start_backend_on_one_cpu)
+    version = "2"
     reference = ("behaviour cloning of x' = f(x) by an MLP, as the NN baseline of A. Abyaneh et "
                  "al., 'Globally Stable Neural Imitation Policies', arXiv:2403.04118, 2024")
     citations = (CITATION,)

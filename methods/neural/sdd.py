@@ -104,7 +104,8 @@ class SDD(NeuralFieldMethod):
     name = "sdd"
     display_name = "SDD"
     order = 9
-    version = "1"
+    #: 2: XLA's thread pool has one thread on every machine (common._start_backend_on_one_cpu)
+    version = "2"
     reference = ("G. Manek and J. Z. Kolter, 'Learning Stable Deep Dynamics Models', NeurIPS 2019")
     citations = ("""@inproceedings{manek2019stable,
   author    = {Manek, Gaurav and Kolter, J. Zico},

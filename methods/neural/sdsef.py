@@ -122,7 +122,8 @@ class SDSEF(NeuralFieldMethod):
     name = "sdsef"
     display_name = "SDS-EF"
     order = 8
-    version = "1"
+    #: 2: XLA's thread pool has one thread on every machine (common._start_backend_on_one_cpu)
+    version = "2"
     reference = ("M. A. Rana, A. Li, D. Fox, B. Boots, F. Ramos and N. Ratliff, 'Euclideanizing "
                  "Flows: Diffeomorphic Reduction for Learning Stable Dynamical Systems', L4DC 2020")
     citations = ("""@inproceedings{rana2020euclideanizing,
