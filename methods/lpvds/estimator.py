@@ -42,6 +42,9 @@ from .mixture import MixingWeights, dilate_covariances, fit_bic_mixture
 from .pqlf import DESCENT_WEIGHT, MIN_EIGENVALUE, learn_p, lmi_check
 
 SOLVERS = ("CLARABEL", "SCS")
+#: Clarabel on one thread: left to its default (every core) its threaded PSD work can make a
+#: fit depend on the machine's core count, as it did CVF-P's large ones (``polyfield.sos``)
+SOLVER_SETTINGS = {"CLARABEL": {"max_threads": 1}}
 LYAPUNOV = ("learned", "identity")
 #: statuses of cvxpy after which the solution is read (and then checked)
 _READ_STATUSES = ("optimal", "optimal_inaccurate")
@@ -82,7 +85,8 @@ class LPVDS(Method):
     display_name = "LPV-DS"
     preload = ("sklearn.mixture",)  # imported when the method runs, not at discovery
     order = 5
-    version = "1"
+    #: 2: Clarabel on one thread (SOLVER_SETTINGS)
+    version = "2"
     reference = ("N. Figueroa and A. Billard, 'A Physically-Consistent Bayesian Non-Parametric "
                  "Mixture Model for Dynamical System Learning', CoRL 2018, PMLR 87:927-946")
     citations = ("""@inproceedings{figueroa2018lpvds,
@@ -288,7 +292,8 @@ class LPVDS(Method):
                         f"Q_k <= -{self.eps} I (optimize_lpv_ds_from_data, constraint type 2; "
                         "the sum divided by n only rescales the objective)"),
             "solver": f"cvxpy with {self.solver}, fallback "
-                      f"{[s for s in SOLVERS if s != self.solver][0]} (the original: YALMIP + PENLAB)",
+                      f"{[s for s in SOLVERS if s != self.solver][0]} (the original: YALMIP + PENLAB); "
+                      f"settings {SOLVER_SETTINGS}",
             "post_fit_check": "numpy eigvalsh: P > 0 and eig_max(A_k^T P + P A_k) < 0 for all k; "
                               "the margin -eps within 1e-6 of the scale reported as margin_met",
         }
@@ -332,7 +337,7 @@ def _solve_program(X: np.ndarray, Xd: np.ndarray, H: np.ndarray, P: np.ndarray, 
     for solver in order:
         t0 = time.perf_counter()
         try:
-            problem.solve(solver=solver)
+            problem.solve(solver=solver, **SOLVER_SETTINGS.get(solver, {}))
             status, error = str(problem.status), None
         except Exception as exc:  # a solver error: try the fallback, and record why
             status, error = "solver_error", f"{type(exc).__name__}: {exc}"
