@@ -127,13 +127,13 @@ hydra:
     hydra: []
     task:
     - +experiment=lasa_modern_unseeded
-    - output_root=/work/runs/r11/lasa_modern_unseeded
+    - method=dmp
+    - output_root=/work/runs/r11n
     - progress=false
-    - method=cvfp
   job:
     name: app
     chdir: false
-    override_dirname: +experiment=lasa_modern_unseeded,method=cvfp,output_root=/work/runs/r11/lasa_modern_unseeded,progress=false
+    override_dirname: +experiment=lasa_modern_unseeded,method=dmp,output_root=/work/runs/r11n,progress=false
     id: ???
     num: ???
     config_name: config
@@ -162,7 +162,7 @@ hydra:
     choices:
       experiment: lasa_modern_unseeded
       task: lasa
-      method: cvfp
+      method: dmp
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
@@ -174,22 +174,17 @@ hydra:
       hydra/output: default
   verbose: false
 method:
-  name: cvfp
-  degree: 5
-  tau: 1.0
-  metric: null
-  solver: CLARABEL
-  solver_options: null
-  formulation: auto
-  path_degree: 1
-  path_pieces: null
-  path_tol: 0.02
-  goal_equilibrium: true
-  ridge: 0.0
-  tau_margin: 0.0
-  tube_radius: null
-  lyapunov: null
-  lyapunov_rate: 0.01
+  name: dmp
+  n_basis: 25
+  alpha_z: 25.0
+  beta_z: null
+  alpha_s: null
+  width_factor: 0.55
+  regression: lwr
+  amplitude_scaling: goal_offset
+  demo_index: 0
+  rtol: 1.0e-08
+  atol: 1.0e-08
 task:
   name: lasa
   shape: Angle
@@ -217,7 +212,7 @@ integrator:
   fallback_max_evals: 10000
   fallback_tol_factor: 0.001
 name: lasa_modern
-output_root: /work/runs/r11/lasa_modern_unseeded
+output_root: /work/runs/r11n
 force: false
 retry_failed: false
 timeout_s: 1800
