@@ -343,22 +343,30 @@ _THREADS_FIT = """
 import hashlib
 import numpy as np
 from lfdbench import Demonstration
+from lfdbench.errors import FitFailed
 from lfdbench.methods.polyfield import CVFP
 rng = np.random.default_rng(0)
 t = np.linspace(0.0, 4.0, 400)
 s = t[:, None] / 4.0
-a, b, w = rng.uniform(-1, 1, 7), rng.uniform(-0.5, 0.5, 7), rng.uniform(0.5, 1.5, 7)
-x = a * (1 - s) ** 3 + b * np.sin(np.pi * w * s) * (1 - s) ** 2
-model = CVFP(degree=2, tau=0.1, solver="SCS", solver_options={"max_iters": 300}, ridge=1e-6)
-model.fit([Demonstration(t, x, np.gradient(x, t, axis=0))])
+demos = []
+for _ in range(2):
+    a, b, w = rng.uniform(-1, 1, 6), rng.uniform(-0.5, 0.5, 6), rng.uniform(0.5, 1.5, 6)
+    x = a * (1 - s) ** 3 + b * np.sin(np.pi * w * s) * (1 - s) ** 2
+    demos.append(Demonstration(t, x, np.gradient(x, t, axis=0)))
+model = CVFP(degree=2, tau=0.1, solver="SCS", solver_options={"max_iters": 500}, ridge=1e-6)
+try:  # where SCS stops after 500 iterations is what is compared, certified or not
+    model.fit(demos)
+except FitFailed:
+    pass
 print(hashlib.sha256(model.field_.coef.tobytes()).hexdigest())
 """
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs for 2 threads")
 def test_an_scs_fit_is_the_same_whatever_the_thread_settings():
-    # SCS ships its own OpenBLAS, threaded as the environment says: on this 7-D program 1 and
-    # 2 threads give other iterates (and numpy's BLAS threads other rounding in the program),
+    # SCS ships its own OpenBLAS, threaded as the environment says: on this 6-D program 1 and
+    # 2 threads give other iterates with SkylakeX's and Haswell's kernels alike (and numpy's
+    # BLAS threads other rounding in the program),
     # so a fit runs single-threaded whoever calls it
     digests = []
     for n in ("1", "2"):

@@ -35,7 +35,8 @@ from lfdbench import Demonstration, EvalResult, FitFailed, Method, MetricSpec, O
 from lfdbench import registry, runner
 from lfdbench.errors import ConfigError, ContractError, LfdBenchError, OutputError
 from lfdbench.integrate import ENGINE_COUNTS, IntegratorSettings
-from lfdbench.records import RECORD_FORMAT, RUN_SCHEMA, environment_info, read_run_record
+from lfdbench.records import (RECORD_FORMAT, RUN_SCHEMA, blas_info, environment_info,
+                              read_run_record)
 
 BIB_METHOD = "@article{fake2020method, title={A fake method}, author={Doe, J.}, year={2020}}"
 BIB_TASK = "@misc{fake2021task, title={A fake task}, author={Roe, R.}, year={2021}}"
@@ -381,7 +382,9 @@ def test_an_ok_record_holds_what_the_readme_lists(fakes, job_dir):
     _iso_between(rec["started"], t0, t1)
     _iso_between(rec["finished"], t0, t1)
     assert rec["started"] <= rec["finished"]
-    assert rec["environment"] == json.loads(json.dumps(environment_info()))
+    # the environment gathered once per process, with the BLAS libraries as the job left them
+    assert rec["environment"] == json.loads(json.dumps({**environment_info(),
+                                                        "blas": blas_info()}))
     assert rec["execution"]["launcher"] == "api" and rec["execution"]["host"]
     # the method: its parameters as fitted (the seed parameter given the job's seed), version,
     # reference, source, labels
