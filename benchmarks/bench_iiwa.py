@@ -135,36 +135,33 @@ def episodes(condition: str, repeats: int, cache_dir: str | None) -> tuple[dict,
         if mod is not None:
             mod.compiled = compiled
         task.run_episode(models, starts[0], crossing_time=float(crossings[0]))
+
+    def timed_episode(k, run):
+        """Episode ``k``, its wall and CPU seconds (also per 20 simulated s) added to ``run``."""
+        t, c = time.perf_counter(), time.process_time()
+        ep, rec = task.run_episode(models, starts[k], crossing_time=float(crossings[k]))
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        run["walls"].append(wall)
+        run["sims"].append(ep["duration"])
+        run["per20"].append(wall * 20.0 / ep["duration"])
+        run["cpu20"].append(cpu * 20.0 / ep["duration"])
+        run["records"].append((ep, rec))
+
     runs = {c: {"walls": [], "per20": [], "cpu20": [], "sims": [], "records": []} for c in paths}
     for k in range(repeats):
         for compiled in (paths if k % 2 == 0 else paths[::-1]):
             if mod is not None:
                 mod.compiled = compiled
-            t, c = time.perf_counter(), time.process_time()
-            ep, rec = task.run_episode(models, starts[k], crossing_time=float(crossings[k]))
-            wall, cpu = time.perf_counter() - t, time.process_time() - c
-            run = runs[compiled]
-            run["walls"].append(wall)
-            run["sims"].append(ep["duration"])
-            run["per20"].append(wall * 20.0 / ep["duration"])
-            run["cpu20"].append(cpu * 20.0 / ep["duration"])
-            run["records"].append((ep, rec))
+            timed_episode(k, runs[compiled])
     new = runs[True]
     if mod is not None:
         # the target's figures from the kernels alone, as a job runs them: alternated with
         # the numpy modulation, whose allocations slow the episode after it, a moving-obstacle
         # episode measured 0.42-0.45 s CPU per 20 s against 0.31 s alone
         mod.compiled = True
-        alone = {"walls": [], "per20": [], "cpu20": [], "sims": []}
+        timed = {"walls": [], "per20": [], "cpu20": [], "sims": [], "records": []}
         for k in range(repeats):
-            t, c = time.perf_counter(), time.process_time()
-            ep, _ = task.run_episode(models, starts[k], crossing_time=float(crossings[k]))
-            wall, cpu = time.perf_counter() - t, time.process_time() - c
-            alone["walls"].append(wall)
-            alone["sims"].append(ep["duration"])
-            alone["per20"].append(wall * 20.0 / ep["duration"])
-            alone["cpu20"].append(cpu * 20.0 / ep["duration"])
-        timed = alone
+            timed_episode(k, timed)
     else:
         timed = new
     out = {"wall_s": summary(timed["walls"]), "simulated_s": summary(timed["sims"]),

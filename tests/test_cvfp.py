@@ -313,19 +313,30 @@ def test_an_oversized_contraction_program_stops_at_once_saying_which_degrees_sui
     assert VFP(degree=5).fit(_decay_demos(7)).fit_info_["n_coefficients"] == 7 * 791
 
 
-_CORE_COUNT_FIT = """
+#: smooth synthetic reaches to the origin in ``n_dims`` joints, for the subprocess fits below
+_REACHES = """
 import hashlib, os, sys
 import numpy as np
-os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:int(sys.argv[1])]))
 from lfdbench import Demonstration
+from lfdbench.errors import FitFailed
 from lfdbench.methods.polyfield import CVFP
-rng = np.random.default_rng(3)
-t = np.linspace(0.0, 4.0, 400)
-s = t[:, None] / 4.0
-a, b, w = rng.uniform(-1, 1, 6), rng.uniform(-0.5, 0.5, 6), rng.uniform(0.5, 1.5, 6)
-x = a * (1 - s) ** 3 + b * np.sin(np.pi * w * s) * (1 - s) ** 2
-xdot = np.gradient(x, t, axis=0)
-model = CVFP(degree=3, tau=0.1).fit([Demonstration(t, x, xdot)])
+
+def reaches(n_dims, n_demos, seed):
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 4.0, 400)
+    s = t[:, None] / 4.0
+    demos = []
+    for _ in range(n_demos):
+        a, b = rng.uniform(-1, 1, n_dims), rng.uniform(-0.5, 0.5, n_dims)
+        w = rng.uniform(0.5, 1.5, n_dims)
+        x = a * (1 - s) ** 3 + b * np.sin(np.pi * w * s) * (1 - s) ** 2
+        demos.append(Demonstration(t, x, np.gradient(x, t, axis=0)))
+    return demos
+"""
+
+_CORE_COUNT_FIT = _REACHES + """
+os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:int(sys.argv[1])]))
+model = CVFP(degree=3, tau=0.1).fit(reaches(6, 1, 3))
 print(hashlib.sha256(model.field_.coef.tobytes()).hexdigest())
 """
 
@@ -339,23 +350,10 @@ def test_a_fit_is_the_same_whatever_the_number_of_cores():
     assert digests[0] == digests[1]
 
 
-_THREADS_FIT = """
-import hashlib
-import numpy as np
-from lfdbench import Demonstration
-from lfdbench.errors import FitFailed
-from lfdbench.methods.polyfield import CVFP
-rng = np.random.default_rng(0)
-t = np.linspace(0.0, 4.0, 400)
-s = t[:, None] / 4.0
-demos = []
-for _ in range(2):
-    a, b, w = rng.uniform(-1, 1, 6), rng.uniform(-0.5, 0.5, 6), rng.uniform(0.5, 1.5, 6)
-    x = a * (1 - s) ** 3 + b * np.sin(np.pi * w * s) * (1 - s) ** 2
-    demos.append(Demonstration(t, x, np.gradient(x, t, axis=0)))
+_THREADS_FIT = _REACHES + """
 model = CVFP(degree=2, tau=0.1, solver="SCS", solver_options={"max_iters": 500}, ridge=1e-6)
 try:  # where SCS stops after 500 iterations is what is compared, certified or not
-    model.fit(demos)
+    model.fit(reaches(6, 2, 0))
 except FitFailed:
     pass
 print(hashlib.sha256(model.field_.coef.tobytes()).hexdigest())
