@@ -192,23 +192,22 @@ def main(argv=None) -> int:
     floors.append({**floor_row("Angle d=5: direct / cvxpy+Clarabel (alternated)", direct, 0.1),
                    "fit_s": direct["cpu_median_s"] / modelled["cpu_median_s"],
                    "solver_s": direct["solver_solve_median_s"] / modelled["cpu_median_s"]})
-    for d, limit, extra in ((2, 0.4, {}), (3, 2.0, {}), (3, 2.0, {"ridge": 1e-6})):
+    # (degree, limit, extra settings, the case's name; a floor row for the unmet degree 3)
+    cases = ((2, 0.4, {}, "7-D d=2 fit"), (3, 2.0, {}, "7-D d=3 fit"),
+             (3, 2.0, {"ridge": 1e-6}, "7-D d=3 with ridge 1e-6 (the iiwa experiments' ridge)"))
+    for d, limit, extra, case in cases:
         cpus, solver, model = [], [], None
         for _ in range(3 if d == 2 else 2):
             t, model = fit_once(lambda: CVFP(degree=d, tau=0.1, **extra), joints)
             cpus.append(t)
             solver.append(solver_seconds(model))
         s = summary(cpus, model, solver)
-        if extra:
-            name = "7-D d=3 with ridge 1e-6 (the iiwa experiments' ridge), CPU median (s)"
-            note = f"verified {s['verified']}, {s['iterations']} iterations (not the default settings)"
-        else:
-            name = f"7-D d={d} fit CPU median (s)"
-            note = f"verified {s['verified']}, {s['iterations']} iterations, {s['sos_form']}"
-        target(name, s["cpu_median_s"], limit, note)
+        settings = ("(not the default settings)" if extra else s["sos_form"])
+        target(f"{case}{', ' if extra else ' '}CPU median (s)", s["cpu_median_s"], limit,
+               f"verified {s['verified']}, {s['iterations']} iterations"
+               f"{' ' if extra else ', '}{settings}")
         if d == 3:
-            floors.append(floor_row(name.replace(", CPU median (s)", "").replace(
-                " fit CPU median (s)", " fit"), s, limit))
+            floors.append(floor_row(case, s, limit))
     if not args.quick:
         t, model = fit_once(lambda: CVFP(degree=4, tau=0.1, ridge=1e-6), joints)
         s = summary([t], model)
